@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline._validation import check_array, check_vectors, readonly
+from microservo._validation import check_array, check_vectors, readonly
 
 __all__ = [
     "MAX_CONDITION_NUMBER",

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration._camera import Camera
-from pipeline._validation import check_positive, check_vectors
+from microservo._validation import check_positive, check_vectors
 
 __all__ = ["CameraFit", "estimate_camera"]
 

@@ -18,7 +18,7 @@ import os
 from pathlib import Path
 
 from calibration._camera import Calibration, Camera
-from pipeline.errors import CalibrationError
+from microservo.errors import CalibrationError
 
 __all__ = ["load_calibration", "save_calibration", "calibration_from_dict", "calibration_to_dict"]
 

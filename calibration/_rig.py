@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calibration._camera import Calibration, Camera
-from pipeline._validation import check_nonnegative, check_positive
+from microservo._validation import check_nonnegative, check_positive
 
 __all__ = ["PIXEL_PITCH_UM", "RigErrors", "rig_calibration"]
 

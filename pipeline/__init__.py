@@ -5,6 +5,6 @@ See ``README.md`` for the data flow and ``pipeline.collision`` for the
 projection collision detector.
 """
 
-__version__ = "0.1.0"
+from microservo import __version__  # noqa: F401  (re-exported: the project's version)
 
 from microservo_data import SCENARIOS_DIR  # noqa: E402  (re-exported: the shipped scenarios)

@@ -220,7 +220,7 @@ def source_digest(source: str, process_argv: Sequence[str]) -> str | None:
     The configuration is microservo's version and the process options.
     None when the source cannot be read (it is then never complete).
     """
-    from pipeline import __version__
+    from microservo import __version__
 
     digest = hashlib.sha256(json.dumps({"version": __version__, "process": list(process_argv)}).encode())
     root = Path(source)

@@ -4,7 +4,7 @@ Each subcommand lives in ``pipeline/commands/<name>.py`` (``import_.py`` for
 ``import``, a Python keyword) and defines ``HELP``
 (one line), ``add_arguments(parser)`` and ``run(args) -> int``.  Command
 modules import their heavy dependencies inside ``run`` so that ``--help``
-stays fast.  Errors raised on purpose (:class:`pipeline.errors.MicroservoError`,
+stays fast.  Errors raised on purpose (:class:`microservo.errors.MicroservoError`,
 ``ValueError``, ``OSError``) become one line on stderr and exit code 2.
 A command whose parser sets the default ``forwarded=[]`` (``batch``) gets the
 options its parser does not know in ``args.forwarded`` instead of an error.
@@ -17,7 +17,7 @@ import importlib
 import keyword
 import sys
 
-from pipeline import __version__
+from microservo import __version__
 
 #: Subcommands, in the order ``--help`` lists them.
 COMMANDS = ["servo", "report", "detect", "render", "process", "calibrate", "import", "replay", "recover", "export", "batch",
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
-    from pipeline.errors import MicroservoError
+    from microservo.errors import MicroservoError
 
     try:
         return int(args._run(args) or 0)

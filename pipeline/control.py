@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline._validation import check_nonnegative, check_positive, check_vector
+from microservo._validation import check_nonnegative, check_positive, check_vector
 from pipeline.messages import BodyState, ControlMessage
 from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis, tilt_rate_to_omega
 

@@ -41,12 +41,12 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from pipeline.errors import MicroservoError
+from microservo.errors import MicroservoError
 
 __all__ = ["PACKAGES", "TaskFailed", "connect", "run_tasks"]
 
 #: The project's packages shipped to a cluster's workers (runtime environment ``py_modules``).
-PACKAGES = ("pipeline", "calibration", "synth_images", "microservo_data")
+PACKAGES = ("microservo", "pipeline", "calibration", "synth_images", "microservo_data")
 #: Files left out of the shipped packages (compiled caches: each node builds its own).
 _EXCLUDES = ["__pycache__", "*.pyc", "*.nbi", "*.nbc"]
 

@@ -38,7 +38,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from pipeline.errors import InputError
+from microservo.errors import InputError
 from pipeline.messages import CollisionMessage
 
 __all__ = [

@@ -5,7 +5,7 @@ its step) and ``frame`` (the step's frame index).  Each class has
 
 * ``to_json() -> dict`` — plain JSON values (lists, not tuples);
 * ``from_json(d)`` — the inverse, which validates every field and raises
-  :class:`~pipeline.errors.MessageError` naming the field with expected vs
+  :class:`~microservo.errors.MessageError` naming the field with expected vs
   found;
 * ``json_schema() -> dict`` — the JSON Schema written on the MCAP channel, so
   the Foxglove app knows every field (and the Plot panel completes paths such
@@ -56,7 +56,7 @@ from typing import Annotated, ClassVar
 
 import numpy as np
 
-from pipeline.errors import MessageError
+from microservo.errors import MessageError
 
 __all__ = [
     "OBJECTS",

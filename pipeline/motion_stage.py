@@ -46,7 +46,7 @@ from typing import Protocol
 
 import numpy as np
 
-from pipeline._validation import check_array, check_nonnegative, check_positive, check_unit_vector, check_vector
+from microservo._validation import check_array, check_nonnegative, check_positive, check_unit_vector, check_vector
 from pipeline.messages import StageMessage, StageState
 
 __all__ = [

@@ -55,7 +55,7 @@ import math
 import numpy as np
 
 from calibration import calibration_from_dict, point_covariance, reconstruct_direction, reconstruct_point
-from pipeline.errors import InputError
+from microservo.errors import InputError
 from pipeline.messages import OBJECTS, ObjectFeatures, ObjectPose, PosesMessage
 
 __all__ = [

@@ -11,7 +11,7 @@ A recording is a folder::
 
 :func:`open_recording` checks the folder: without a readable
 ``calibration.json`` or a ``frames.csv`` with the columns ``t_ns, cam_i,
-cam_j`` the folder is unusable (:class:`~pipeline.errors.RecordingError`).
+cam_j`` the folder is unusable (:class:`~microservo.errors.RecordingError`).
 Everything else is judged frame by frame: each :class:`FrameEntry` carries a
 status word, ``ok`` or the first problem found:
 
@@ -47,7 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from calibration import Calibration, load_calibration
-from pipeline.errors import CalibrationError, RecordingError
+from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, TRUTH_COLUMNS
+from microservo.errors import CalibrationError, RecordingError
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_ahead, decode_image_bytes
 from pipeline.sources._protocol import STATUSES, CameraDescription, ClosingSource, Frame, SourceDescription
 
@@ -67,9 +68,6 @@ __all__ = [
 ]
 
 #: The columns ``frames.csv`` must have, the optional stage columns, and ``truth.csv``'s columns.
-FRAMES_COLUMNS = ("t_ns", "cam_i", "cam_j")
-STAGE_COLUMNS = ("stage_x_um", "stage_y_um", "stage_z_um")
-TRUTH_COLUMNS = ("t_ns", "object", "x_um", "y_um", "z_um", "axis_x", "axis_y", "axis_z", "diameter_um")
 
 
 @dataclass(frozen=True, eq=False)

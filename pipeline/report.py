@@ -102,7 +102,7 @@ def contact_events(series: RunSeries) -> list[ContactEvent]:
 
 def read_series(path) -> RunSeries:
     """Read a servo run log into :class:`RunSeries` (``/truth`` must be present)."""
-    from pipeline.errors import MissingTopicError
+    from microservo.errors import MissingTopicError
     from pipeline.log import open_run
     from pipeline.servo import TruthMonitor
 

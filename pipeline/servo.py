@@ -426,9 +426,9 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
     (calibration, optics, sensor, gripper and platform for the rendered loop).
     ``[objects.b]`` is b's start pose; the sample time is ``1 / frame_rate_hz``.
     Every field is checked; a missing or wrong one raises
-    :class:`~pipeline.errors.ScenarioError` naming the file and the field.
+    :class:`~microservo.errors.ScenarioError` naming the file and the field.
     """
-    from pipeline.errors import ScenarioError
+    from microservo.errors import ScenarioError
     from synth_images import ScenarioTable, load_scenario
 
     render = load_scenario(path, table)

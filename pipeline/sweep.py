@@ -198,7 +198,7 @@ def run_sample(source: str, table: dict, varies: Sequence[Vary], seed: int, samp
     A run that raises a scenario or input error fills ``error`` (other
     exceptions propagate: they are bugs, and the engine reports them).
     """
-    from pipeline.errors import MicroservoError
+    from microservo.errors import MicroservoError
     from pipeline.servo import load_servo_scenario, run_servo
 
     row = {"sample": str(sample), "mode": mode, "seed": str(run_seed(seed, sample))}

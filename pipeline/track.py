@@ -90,7 +90,7 @@ import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
 from scipy.stats import chi2
 
-from pipeline._validation import check_array, check_positive
+from microservo._validation import check_array, check_positive
 from pipeline.messages import ObjectPose, PosesMessage
 from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis
 

@@ -12,7 +12,7 @@ renders it into a recording folder.  See
 
 from pathlib import Path
 
-from pipeline._numba_cache import drop_stale_cache
+from microservo._numba_cache import drop_stale_cache
 
 drop_stale_cache(Path(__file__).parent)
 

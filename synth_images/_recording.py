@@ -26,8 +26,8 @@ import cv2
 from tqdm import tqdm
 
 from calibration import save_calibration
-from pipeline import __version__
-from pipeline.recording import FRAMES_COLUMNS, STAGE_COLUMNS, TRUTH_COLUMNS
+from microservo import __version__
+from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, TRUTH_COLUMNS
 from synth_images._render import CAMERAS, render_pair
 from synth_images._scenario import Scenario
 

@@ -16,7 +16,7 @@ A scenario has one table per concern, each read into one frozen dataclass:
 ========================  ===============================================
 
 Every field is checked: a missing required field, an unknown field, a value
-of the wrong type or out of range raises :class:`pipeline.errors.ScenarioError`
+of the wrong type or out of range raises :class:`microservo.errors.ScenarioError`
 naming the file, the field (``trajectory.waypoints[2].t_s``) and what was
 expected.  Later issues add tables (e.g. the servo controller) the same way:
 a dataclass and a reader function registered in :data:`SECTIONS`.
@@ -34,7 +34,7 @@ import numpy as np
 
 from calibration import Calibration, RigErrors, load_calibration, rig_calibration
 from microservo_data import scenario_path
-from pipeline.errors import ScenarioError
+from microservo.errors import ScenarioError
 from synth_images._scene import Dust, Gripper, Illumination, Optics, Part, Platform, Scene, Sensor, Specular
 
 __all__ = ["RunSpec", "Waypoint", "Trajectory", "Output", "Scenario", "load_scenario", "minimum_jerk", "exposure_poses", "EXPOSURE_STEP_PX"]

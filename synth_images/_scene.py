@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration import Calibration
-from pipeline._validation import check_finite_scalar, check_positive, check_unit_vector, check_vector, readonly
+from microservo._validation import check_finite_scalar, check_positive, check_unit_vector, check_vector, readonly
 
 __all__ = ["Part", "Dust", "Illumination", "Specular", "Optics", "Sensor", "Gripper", "Platform", "Scene"]
 

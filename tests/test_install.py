@@ -23,7 +23,7 @@ def test_every_package_of_the_source_tree_is_listed():
     config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
     on_disk = {
         ".".join(init.parent.relative_to(ROOT).parts)
-        for top in ("pipeline", "calibration", "synth_images")
+        for top in ("microservo", "pipeline", "calibration", "synth_images")
         for init in (ROOT / top).rglob("__init__.py")
     }
     assert set(config["packages"]) == on_disk | {"microservo_data"}

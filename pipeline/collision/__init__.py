@@ -34,7 +34,7 @@ Control", IEEE Trans. Ind. Electron.
 
 from pathlib import Path
 
-from pipeline._numba_cache import drop_stale_cache
+from microservo._numba_cache import drop_stale_cache
 
 drop_stale_cache(Path(__file__).parent)
 

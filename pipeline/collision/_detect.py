@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit, prange
 
-from pipeline._validation import check_array, check_finite_scalar, check_nonnegative, check_positive, check_unit_vector, check_vector, check_vectors
+from microservo._validation import check_array, check_finite_scalar, check_nonnegative, check_positive, check_unit_vector, check_vector, check_vectors
 from pipeline.collision._exact import FEATURE_NAMES, signed_distance
 from pipeline.collision._paper import N_PARAMS, paper_case
 from pipeline.messages import PARAM_NAMES

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from pipeline._validation import check_positive
+from microservo._validation import check_positive
 from pipeline.collision._detect import Cylinder
 
 __all__ = ["OptimizationResult", "detect_optimization", "LAMBDA_UM"]

@@ -43,7 +43,7 @@ def open_source_of(args, *, calibration=None, workers: int | None = None):
 
 def required_calibration(args, description):
     """The calibration to measure with: ``--calibration``'s or the source's; a clear error without one."""
-    from pipeline.errors import SourceError
+    from microservo.errors import SourceError
 
     if description.calibration is None:
         raise SourceError(f"{args.source}: no calibration: pass --calibration FILE (a calibration.json; "

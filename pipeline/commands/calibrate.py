@@ -70,7 +70,7 @@ def _open(args):
 
     from calibration import rig_calibration
     from pipeline.commands._sources import open_source_of
-    from pipeline.errors import RecordingError
+    from microservo.errors import RecordingError
 
     root = Path(args.source)
     native = not (args.cam_i or args.cam_j or args.topic_i or args.topic_j) and (root / "frames.csv").is_file()
@@ -122,7 +122,7 @@ def _fit(points, calibration, threshold_px: float, source: str):
     import numpy as np
 
     from calibration import Calibration, estimate_camera
-    from pipeline.errors import CalibrationError
+    from microservo.errors import CalibrationError
 
     fits = {}
     for k, cam in enumerate(("i", "j")):
@@ -145,7 +145,7 @@ def _fit(points, calibration, threshold_px: float, source: str):
 
 def _stage_positions(args, description):
     """``frame -> stage position (µm) or None``: from --stage-csv, else the frames' own (frames.csv's stage columns)."""
-    from pipeline.errors import SourceError
+    from microservo.errors import SourceError
     from pipeline.sources import read_stage_csv
 
     if args.stage_csv is None:
@@ -165,7 +165,7 @@ def run(args) -> int:
 
     from calibration import rig_calibration, save_calibration
     from pipeline.commands._sources import given_diameters
-    from pipeline.errors import SourceError
+    from microservo.errors import SourceError
 
     out = Path(args.out)
     if out.exists() and not args.force:

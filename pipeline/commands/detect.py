@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from pipeline.collision import Cylinder, detect
-    from pipeline.errors import InputError
+    from microservo.errors import InputError
 
     spec = {"a": {}, "b": {}}
     if args.pair:

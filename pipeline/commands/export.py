@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from pipeline.errors import MissingTopicError
+    from microservo.errors import MissingTopicError
     from pipeline.log import TOPICS, open_run
     from pipeline.log._export import write_poses_csv, write_topic_csv
 

@@ -41,10 +41,10 @@ def run(args) -> int:
     from tqdm import tqdm
 
     from calibration import save_calibration
-    from pipeline import __version__
+    from microservo import __version__
     from pipeline.commands._sources import given_diameters, nothing_usable, open_source_of
     from pipeline.commands.process import print_problems
-    from pipeline.errors import SourceError
+    from microservo.errors import SourceError
     from pipeline.recording import FRAMES_COLUMNS, STAGE_COLUMNS
 
     out = Path(args.out)

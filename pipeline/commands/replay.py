@@ -97,7 +97,7 @@ def _window(run_log, start_s: float | None, end_s: float | None) -> tuple[int | 
 
 def _select_topics(run_log, requested: list[str] | None) -> list[str]:
     """The requested topics that the log has and microservo decodes (warning about the others)."""
-    from pipeline.errors import LogError
+    from microservo.errors import LogError
 
     if requested is None:
         decodable = run_log.decodable_topics()

@@ -32,7 +32,7 @@ def add_arguments(parser) -> None:
 
 def scenario_source(render):
     """The frame source a servo scenario's ``[source]`` table names (None without one)."""
-    from pipeline.errors import ScenarioError
+    from microservo.errors import ScenarioError
     from pipeline.sources import CaptureSource, open_source
 
     t = render.tables.get("source")
@@ -59,7 +59,7 @@ def run(args) -> int:
     import sys
 
     from calibration import calibration_to_dict
-    from pipeline.errors import RunInterrupted
+    from microservo.errors import RunInterrupted
     from pipeline.servo import load_servo_scenario, run_servo
 
     scenario, render = load_servo_scenario(args.scenario)

@@ -47,10 +47,10 @@ def run(args) -> int:
     import time
     import tomllib
 
-    from pipeline import __version__
+    from microservo import __version__
     from pipeline.control import MODES
     from pipeline.engine import TaskFailed, connect, run_tasks
-    from pipeline.errors import InputError, ScenarioError
+    from microservo.errors import InputError, ScenarioError
     from pipeline.servo import load_servo_scenario
     from pipeline.sweep import parse_vary, read_runs_csv, run_columns, run_sample, sample_table, write_report, write_runs_csv
 

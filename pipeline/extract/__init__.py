@@ -27,7 +27,7 @@ Statuses of an object in a view (:data:`STATUSES`): ``ok``,
 
 from pathlib import Path
 
-from pipeline._numba_cache import drop_stale_cache
+from microservo._numba_cache import drop_stale_cache
 
 drop_stale_cache(Path(__file__).parent)
 

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline._validation import check_array
+from microservo._validation import check_array
 
 __all__ = ["ViewOutline", "CapCurve", "view_outline", "flat_outline", "cap_matrix"]
 

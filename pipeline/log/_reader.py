@@ -47,7 +47,7 @@ from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Me
 from mcap.stream_reader import breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
 
-from pipeline.errors import (
+from microservo.errors import (
     EmptyLogError,
     LogError,
     MessageError,

@@ -44,7 +44,7 @@ intact; :func:`pipeline.log.open_run` salvages them from a file without a
 footer.  Keeping images out of the small chunks lets readers of the JSON
 topics (``replay``'s summary, ``export``) skip the image chunks through the
 chunk index.  Inside ``with RunWriter(...)`` SIGINT and SIGTERM raise
-:class:`~pipeline.errors.RunInterrupted`, so the block unwinds and the file is
+:class:`~microservo.errors.RunInterrupted`, so the block unwinds and the file is
 closed with its summary and footer; the previous handlers are restored on exit
 (only in the main thread, where Python delivers signals).
 
@@ -80,7 +80,7 @@ from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from foxglove.messages import CompressedImage, RawImage
 
 import pipeline
-from pipeline.errors import RunInterrupted
+from microservo.errors import RunInterrupted
 from pipeline.log._images import EncodedImage, pixels_of
 from pipeline.log._layout import LAYOUT_NAME, foxglove_layout
 from pipeline.log._scene import frame_transforms, image_annotations, scene_update, timestamp

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_image_bytes, raw_to_grey
 from pipeline.sources._pairing import Slot, pair_by_stamp
 from pipeline.sources._protocol import CAMERAS, CameraDescription, ClosingSource, Frame, SourceDescription

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 from pipeline.sources._images import IMAGE_SUFFIXES, ImageProblem, SizeCheck, decode_ahead, decode_image_bytes, natural_key, png_significant_bits
 from pipeline.sources._protocol import CAMERAS, CameraDescription, ClosingSource, Frame, SourceDescription
 from pipeline.sources._tiff import TIFF_SUFFIXES, TiffPages

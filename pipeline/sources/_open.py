@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.errors import CalibrationError, SourceError
+from microservo.errors import CalibrationError, SourceError
 from pipeline.sources._bags import BagSource, McapSource
 from pipeline.sources._files import FilesSource, folder_holdings
 from pipeline.sources._protocol import FrameSource

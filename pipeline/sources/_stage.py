@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 
 __all__ = ["StageTable", "read_stage_csv"]
 

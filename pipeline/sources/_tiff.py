@@ -24,7 +24,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 from pipeline.sources._images import ImageProblem, bayer_to_grey, to_grey
 
 __all__ = ["TiffPages", "TIFF_SUFFIXES"]

@@ -8,7 +8,7 @@ import time
 import cv2
 import numpy as np
 
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 from pipeline.sources._images import ImageProblem, to_grey
 
 __all__ = ["VIDEO_SUFFIXES", "VideoStream"]

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from calibration import RigErrors, load_calibration, rig_calibration, save_calibration
-from pipeline.errors import CalibrationError
+from microservo.errors import CalibrationError
 
 
 def _doc():

@@ -2,7 +2,7 @@
 
 import pytest
 
-from pipeline.errors import InputError
+from microservo.errors import InputError
 from pipeline.loop import Step, build_stages, effective_config, run, stage, stage_params
 from pipeline.messages import CollisionMessage, ObjectPose, PosesMessage
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from jsonschema import Draft202012Validator, ValidationError
 
 from pipeline.collision import Cylinder, detect
-from pipeline.errors import MessageError
+from microservo.errors import MessageError
 from pipeline.messages import (
     MESSAGE_TYPES,
     PARAM_NAMES,

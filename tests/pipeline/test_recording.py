@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import RecordingError
+from microservo.errors import RecordingError
 from pipeline.recording import STATUSES, iter_frames, open_recording, read_frame
 from synth_images import load_scenario, write_recording
 

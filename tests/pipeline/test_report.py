@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.errors import MissingTopicError
+from microservo.errors import MissingTopicError
 from pipeline.log import RunWriter
 from pipeline.loop import Step
 from pipeline.report import contact_events, read_series, write_report

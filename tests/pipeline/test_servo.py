@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.errors import ScenarioError
+from microservo.errors import ScenarioError
 from pipeline.log import open_run
 from pipeline.report import read_series
 from pipeline.servo import load_servo_scenario, run_servo

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.errors import ScenarioError
+from microservo.errors import ScenarioError
 from synth_images import load_scenario, minimum_jerk
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "scenarios"

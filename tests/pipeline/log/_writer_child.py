@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from pipeline.errors import RunInterrupted
+from microservo.errors import RunInterrupted
 from pipeline.log import RunWriter
 from pipeline.loop import Step
 from pipeline.messages import ObjectPose, PosesMessage

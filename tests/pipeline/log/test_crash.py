@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from pipeline.errors import RunInterrupted
+from microservo.errors import RunInterrupted
 from pipeline.log import RunWriter, open_run
 from pipeline.loop import Step
 from pipeline.messages import ObjectPose, PosesMessage

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 from mcap.reader import SeekingReader
 
-from pipeline.errors import EmptyLogError, TruncatedLogError
+from microservo.errors import EmptyLogError, TruncatedLogError
 from pipeline.log import DERIVED_TOPICS, open_run, recover
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -10,7 +10,7 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import Writer
 
-from pipeline.errors import EmptyLogError, MissingTopicError, NotMcapError, TruncatedLogError, UnknownSchemaError
+from microservo.errors import EmptyLogError, MissingTopicError, NotMcapError, TruncatedLogError, UnknownSchemaError
 from pipeline.log import open_run
 from pipeline.messages import PosesMessage
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin
 
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 from pipeline.sources import BagSource, McapSource, open_source
 
 from .writers import TYPES, CompressedImage, Image, String, ros_compressed, ros_image, stamps, write_bag

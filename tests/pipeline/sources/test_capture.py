@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 from pipeline.sources import CaptureSource, FrameSource
 
 from .writers import write_video

@@ -11,7 +11,7 @@ import pytest
 import tifffile
 
 from calibration import load_calibration
-from pipeline.errors import SourceError
+from microservo.errors import SourceError
 from pipeline.sources import FilesSource, open_source
 
 from .writers import write_folders, write_video
