@@ -21,7 +21,7 @@ from pipeline import __version__
 
 #: Subcommands, in the order ``--help`` lists them.
 COMMANDS = ["servo", "report", "detect", "render", "process", "calibrate", "import", "replay", "recover", "export", "batch",
-            "sweep", "bench"]
+            "sweep", "bench", "stages"]
 
 
 def command_module(name: str) -> str:

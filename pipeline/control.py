@@ -48,7 +48,7 @@ from pipeline._validation import check_nonnegative, check_positive, check_vector
 from pipeline.messages import BodyState, ControlMessage
 from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis, tilt_rate_to_omega
 
-__all__ = ["MODES", "HOLD_REASONS", "ControlConfig", "ControlCommand", "ControlStage", "control_step", "detach_direction", "hold_reason"]
+__all__ = ["MODES", "HOLD_REASONS", "ControlConfig", "ControlParams", "ControlCommand", "ControlStage", "control_step", "detach_direction", "hold_reason"]
 
 MODES = ("detach", "naive", "avoid")
 
@@ -94,6 +94,22 @@ class ControlConfig:
         check_nonnegative(self.avoid_margin_um, "avoid_margin_um")
         check_positive(self.avoid_rate_per_s, "avoid_rate_per_s")
         check_nonnegative(self.stage_lag_s, "stage_lag_s")
+
+
+@dataclass(frozen=True)
+class ControlParams(ControlConfig):
+    """The control stage's parameters: :class:`ControlConfig` plus b's goal.
+
+    Attributes
+    ----------
+    desired_end_center_um : tuple of float, shape (3,)
+        b's goal end centre (µm).
+    desired_axis : tuple of float, shape (3,)
+        b's goal axis (pointing up: within the stage's tilt range).
+    """
+
+    desired_end_center_um: tuple = (0.0, 0.0, 0.0)
+    desired_axis: tuple = (0.0, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -273,16 +289,17 @@ def hold_reason(a, b, diameter_a_um) -> str | None:
 class ControlStage:
     """The control stage: :func:`control_step` on ``/pose/filtered`` and ``/collision``, as ``/control``.
 
-    Parameters are those of :class:`ControlConfig` plus b's goal
-    (``desired_end_center_um``, ``desired_axis``).  The stage holds still
+    Parameters: the fields of :class:`ControlParams` (:class:`ControlConfig`
+    plus b's goal).  The stage holds still
     (mode ``hold``, with ``hold_reason``) when :func:`hold_reason` gives one:
     lost measurements, no estimate yet, or an estimate the stage cannot act
     on (b's axis pointing down, a's diameter unknown).
     """
 
-    def __init__(self, *, desired_end_center_um, desired_axis, **params):
-        self.config = ControlConfig(**params)
-        self.desired = np.concatenate([check_vector(desired_end_center_um, "desired_end_center_um"), tilt_from_axis(desired_axis)])
+    def __init__(self, **params):
+        p = ControlParams(**params)
+        self.config = ControlConfig(**{f.name: getattr(p, f.name) for f in dataclasses.fields(ControlConfig)})
+        self.desired = np.concatenate([check_vector(p.desired_end_center_um, "desired_end_center_um"), tilt_from_axis(p.desired_axis)])
         self._desired_body = _body(self.desired)
 
     def __call__(self, step) -> ControlMessage | None:

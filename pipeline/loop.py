@@ -1,32 +1,40 @@
-"""The one loop shared by ``servo``, ``process`` and ``replay``.
+"""The one loop shared by ``servo``, ``process`` and ``replay``, and the stage graph it runs.
 
 A **source** yields one :class:`Step` per frame: its frame index, time and the
 messages available (topic -> message: images as 2-D arrays, everything else
 as :mod:`pipeline.messages` records).  The **stages** run in order; each is a
-:class:`Stage` that reads some topics of the step and returns one message on
-its output topic (or ``None``); a stage with several output topics (the
-extract stage writes both cameras' features) returns a tuple of messages, one
-per topic.  The **sink** receives the completed step (normally
-:meth:`pipeline.log.RunWriter.write_step`)::
+:class:`Stage` that reads some topics of the step (and of the previous step)
+and returns one message on its output topic (or ``None``); a stage with
+several output topics (the extract stage writes both cameras' features)
+returns a tuple of messages, one per topic.  The **sink** receives the
+completed step (normally :meth:`pipeline.log.RunWriter.write_step`)::
 
     for step in source:
+        step = step with the previous completed step's messages (the topics the stages read from it)
         for stage, fn in stages:
             step = step.with_outputs(stage, fn(step))
         sink(step)
 
-Only the source, the stateful stages (filter, stage) and the sink hold state.
-A stateful stage that needs what happened later in a step (the tracker takes
-the command the motion stage sent, for its next prediction) has a method
-``observe(step)``, which :func:`run` calls with every completed step.
-``servo`` and ``process`` differ only in their source (synthetic renders,
-recorded frames); ``replay --rerun-from STAGE`` uses a log as the source,
-with the outputs of STAGE and everything after it removed, and the stages
-from STAGE onward (:func:`build_stages` with ``start``).
+:data:`GRAPH` declares every node once: the frame source, the stages
+(:data:`STAGES`, in pipeline order) and the plant (the motion stage, which
+moves b).  A node's declaration says which topics it reads from this step,
+which from the previous step, which it writes, and its parameter dataclass,
+whose defaults are the only defaults.  The loop, ``replay --rerun-from``, the
+logged configuration (:func:`effective_config`) and ``microservo stages``
+(:func:`graph_lines`, which the README's diagram is) all come from it.
 
-The stage registry :data:`STAGES` lists the stages in pipeline order; a new
-stage is one more entry.  A stage's parameters come from the run
-configuration: section ``config[stage.name]``, whose keys must be among the
-stage's defaults (:func:`stage_params`).
+Words: a **stage** is one step function of the pipeline (``extract`` ...
+``control``); the motion stage, the hardware that moves b, is the **plant**
+(node ``plant``).  Its topic ``/stage``, its message
+:class:`~pipeline.messages.StageMessage` and the scenario's ``[stage]`` table
+keep their names: they are the log and scenario formats.
+
+A stage's state is its own (the filter's, the controller's); what it needs of
+the step before comes through the declared previous-step topics, so that a
+re-run from a log (``replay --rerun-from STAGE``, :func:`pipeline.log.rerun`)
+hands it the logged previous step: open loop and exact.  A stage's
+parameters come from the run configuration: section ``config[stage.name]``,
+its dataclass as a table (:mod:`pipeline._params`; :func:`stage_params`).
 """
 
 from __future__ import annotations
@@ -38,16 +46,23 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from pipeline._params import merge_section
 from pipeline.errors import InputError
 from pipeline.messages import CollisionMessage
 
 __all__ = [
     "Step",
     "Stage",
+    "GRAPH",
     "STAGES",
+    "SOURCE",
+    "PLANT",
+    "CollisionParams",
     "build_stages",
     "collision_stage",
     "effective_config",
+    "graph_lines",
+    "previous_topics",
     "run",
     "stage",
     "stage_params",
@@ -66,62 +81,100 @@ class Step:
         Time of the step, integer ns (the messages' ``t_ns`` and the MCAP ``log_time``).
     messages : Mapping[str, Any]
         Topic -> message.  Treat as read-only; :meth:`with_message` makes a new step.
+    previous : Mapping[str, Any] or None
+        The previous step's messages on the topics the stages read from it
+        (:func:`previous_topics`; empty at the first step).  None until
+        :func:`run` fills it from the step it completed before; a source
+        that knows the previous step (a log) gives it itself.
     """
 
     frame: int
     t_ns: int
     messages: Mapping[str, Any] = field(default_factory=dict)
+    previous: Mapping[str, Any] | None = None
 
     def with_message(self, topic: str, message) -> Step:
         """This step with ``message`` on ``topic`` (unchanged when ``message`` is None)."""
         if message is None:
             return self
-        return Step(self.frame, self.t_ns, {**self.messages, topic: message})
+        return Step(self.frame, self.t_ns, {**self.messages, topic: message}, self.previous)
 
     def with_outputs(self, stage: Stage, result) -> Step:
         """This step with a stage's result on its output topic(s) (a tuple of messages for several topics)."""
-        if len(stage.outputs) == 1:
-            return self.with_message(stage.outputs[0], result)
+        if len(stage.writes) == 1:
+            return self.with_message(stage.writes[0], result)
         step = self
-        for topic, message in zip(stage.outputs, result or ()):
+        for topic, message in zip(stage.writes, result or ()):
             step = step.with_message(topic, message)
         return step
 
     def without(self, topics: Iterable[str]) -> Step:
         """This step without the given topics."""
         drop = set(topics)
-        return Step(self.frame, self.t_ns, {t: m for t, m in self.messages.items() if t not in drop})
+        return Step(self.frame, self.t_ns, {t: m for t, m in self.messages.items() if t not in drop}, self.previous)
 
 
 @dataclass(frozen=True)
 class Stage:
-    """A registered stage.
+    """A node of the graph: the frame source, a stage, or the plant.
 
     Attributes
     ----------
     name : str
         Name used on the command line (``--rerun-from NAME``) and as its section of the run configuration.
-    inputs : tuple of str
-        Topics it reads; the stage is skipped for a step that holds none of them.
-    output : str or tuple of str
-        The topic it writes, or the topics (its step function then returns one message per topic).
-    factory : callable
+    summary : str
+        What it does, one line (``microservo stages``).
+    reads : tuple of str
+        Topics it reads from this step; a stage is skipped for a step that holds none of them.
+    writes : tuple of str
+        The topics it writes (with several, its step function returns one message per topic).
+    reads_previous : tuple of str
+        Topics it reads from the previous step (:attr:`Step.previous`).
+    params : str or None
+        ``"module:Class"`` of its parameter dataclass (the run configuration's
+        section ``name``); None for the source and the plant, which the command builds.
+    factory : callable or None
         ``factory(**params)`` returns the step function ``Step -> message or None``
         (a class for a stateful stage, :func:`functools.partial` of a pure function otherwise).
-    defaults : Mapping[str, Any]
-        The parameters and their default values.
+    renamed : Mapping[str, str or None]
+        Keys of older logs' sections: the sub-table key they now live under
+        (``"measure"``), or None for a parameter that no longer exists (dropped).
     """
 
     name: str
-    inputs: tuple[str, ...]
-    output: str | tuple[str, ...]
-    factory: Callable[..., Callable[[Step], Any]]
-    defaults: Mapping[str, Any]
+    summary: str
+    reads: tuple[str, ...]
+    writes: tuple[str, ...]
+    reads_previous: tuple[str, ...] = ()
+    params: str | None = None
+    factory: Callable[..., Callable[[Step], Any]] | None = None
+    renamed: Mapping[str, str | None] = field(default_factory=dict)
 
     @property
-    def outputs(self) -> tuple[str, ...]:
-        """The output topics, as a tuple."""
-        return self.output if isinstance(self.output, tuple) else (self.output,)
+    def params_type(self) -> type:
+        """The parameter dataclass (imported on first use: the graph stays cheap to import)."""
+        if self.params is None:
+            raise ValueError(f"{self.name}: has no parameters of the run configuration")
+        return _resolve(self.params)
+
+
+@functools.cache
+def _resolve(ref: str):
+    module, _, name = ref.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+@dataclass(frozen=True)
+class CollisionParams:
+    """Parameters of the collision stage.
+
+    Attributes
+    ----------
+    inflate_diameter_a_um : float
+        Protective enlargement of a's diameter (µm; the paper's, Section IV-B).
+    """
+
+    inflate_diameter_a_um: float = 0.0
 
 
 def collision_stage(step: Step, *, inflate_diameter_a_um: float) -> CollisionMessage:
@@ -152,44 +205,45 @@ def _pure(fn: Callable[..., Any]) -> Callable[..., Callable[[Step], Any]]:
     return functools.wraps(fn)(lambda **params: functools.partial(fn, **params))
 
 
-def _lazy(module: str, name: str) -> Callable[..., Callable[[Step], Any]]:
-    """Factory of a stateful stage's class, imported when the stage is built (the registry stays cheap to import)."""
+def _lazy(ref: str) -> Callable[..., Callable[[Step], Any]]:
+    """Factory of a stateful stage's class, imported when the stage is built (the graph stays cheap to import)."""
 
     def factory(**params):
-        return getattr(importlib.import_module(module), name)(**params)
+        return _resolve(ref)(**params)
 
     return factory
 
 
-#: The stages in pipeline order.  (The motion stage, which moves b, is not
-#: here: it is the plant, built by ``servo`` around its stage driver.)
+_IMAGES = ("/cam_i/image", "/cam_j/image")
+_FEATURES = ("/cam_i/features", "/cam_j/features")
+
+#: The frame source: renders, a recording, a camera, or a log (``servo``, ``process``, ``replay``).
+SOURCE = Stage("source", "synthetic renders | recorded frames | cameras | a log; b where the plant holds it", (),
+               (*_IMAGES, "/truth"))
+#: The plant: the motion stage that moves b (built by ``servo`` around its stage driver).
+PLANT = Stage("plant", "the 5-DOF motion stage moves b", ("/control",), ("/stage",))
+
+#: The stages in pipeline order; a new stage is one more entry.
 STAGES: tuple[Stage, ...] = (
-    Stage(
-        "extract", ("/cam_i/image", "/cam_j/image"), ("/cam_i/features", "/cam_j/features"), _lazy("pipeline.extract", "ExtractStage"),
-        {"calibration": {}, "diameter_a_um": 0.0, "diameter_b_um": 0.0, "search_px": 8.0, "detect_search_px": 16.0,
-         "blur_px": 2.0, "lost_after_frames": 5, "limb_length_diameters": 3.0, "cap_fraction": 0.8, "margin_px": 4.0},
-    ),
-    Stage(
-        "reconstruct", ("/cam_i/features", "/cam_j/features"), "/pose/raw", _lazy("pipeline.reconstruct", "ReconstructStage"),
-        {"calibration": {}, "floor_end_px": 0.01, "floor_phi_rad": 1e-5, "max_residual_px": 1.0,
-         "diameter_a_um": 0.0, "diameter_b_um": 0.0},
-    ),
-    Stage(
-        # /stage: the stage's command, which the tracker takes once the step is complete (TrackStage.observe),
-        # or a recording's stage position; a re-run reads it from the log like the other inputs
-        "track", ("/pose/raw", "/stage"), "/pose/filtered", _lazy("pipeline.track", "TrackStage"),
-        {"dt_s": 0.02, "accel_um_s2": 5.0, "axis_accel_per_s2": 5e-4, "jerk_um_s3": 3000.0, "axis_jerk_per_s3": 0.3,
-         "fast_jerk_um_s3": 1e5, "fast_axis_jerk_per_s3": 10.0, "switch_probability": 0.005, "driven": "none", "stage_lag_s": 0.02, "driven_accel_um_s2": 5.0,
-         "driven_axis_accel_per_s2": 5e-4, "stage_noise_um": 0.5, "gate_probability": 0.9999, "max_rejections": 5, "max_coast_steps": 10,
-         "axis_floor": 1e-8, "keep_history": False},
-    ),
-    Stage("collision", ("/pose/filtered", "/truth"), "/collision", _pure(collision_stage), {"inflate_diameter_a_um": 0.0}),
-    Stage(
-        "control", ("/pose/filtered",), "/control", _lazy("pipeline.control", "ControlStage"),
-        {"mode": "detach", "k_pp": [0.3] * 5, "k_pd": [0.002] * 5, "eps_d": 10.0, "avoid_margin_um": 30.0,
-         "avoid_rate_per_s": 5.0, "stage_lag_s": 0.02, "desired_end_center_um": [0.0, 0.0, 0.0], "desired_axis": [0.0, 0.0, 1.0]},
-    ),
+    Stage("extract", "per view: sub-pixel silhouette edges, limb lines, axis angle, end point, diameter", _IMAGES, _FEATURES,
+          reads_previous=("/pose/filtered", *_FEATURES), params="pipeline.extract:ExtractStageParams",
+          factory=_lazy("pipeline.extract:ExtractStage"),
+          renamed={"search_px": "measure", "limb_length_diameters": "measure", "cap_fraction": "measure", "margin_px": "measure",
+                   "lost_after_frames": None}),
+    Stage("reconstruct", "both views through the image Jacobians: end centre, axis, diameter, covariance", _FEATURES,
+          ("/pose/raw",), params="pipeline.reconstruct:ReconstructParams", factory=_lazy("pipeline.reconstruct:ReconstructStage")),
+    # /stage of this step: a recording's stage position; of the previous step: the command the plant accepted
+    Stage("track", "Kalman filters (filterpy): b's driven by the plant's commands or recorded positions, else an IMM",
+          ("/pose/raw", "/stage"), ("/pose/filtered",), reads_previous=("/stage",), params="pipeline.track:TrackParams",
+          factory=_lazy("pipeline.track:TrackStage")),
+    Stage("collision", "the paper's 11 cases and Δ1..Δ12: exact contact, clearance, contact point", ("/pose/filtered", "/truth"),
+          ("/collision",), params="pipeline.loop:CollisionParams", factory=_pure(collision_stage)),
+    Stage("control", "PD attraction + detach force (+ safety filter)", ("/pose/filtered", "/collision"), ("/control",),
+          params="pipeline.control:ControlParams", factory=_lazy("pipeline.control:ControlStage")),
 )  # fmt: skip
+
+#: Every node, in the order a step runs them.
+GRAPH: tuple[Stage, ...] = (SOURCE, *STAGES, PLANT)
 
 
 def stage(name: str) -> Stage:
@@ -201,7 +255,10 @@ def stage(name: str) -> Stage:
 
 
 def stage_params(config: Mapping[str, Any], stage: Stage) -> dict[str, Any]:
-    """The stage's parameters: its defaults overridden by ``config[stage.name]``.
+    """The stage's parameters: its dataclass's defaults overridden by ``config[stage.name]`` (a table).
+
+    A key of an older log's section that :attr:`Stage.renamed` knows is moved
+    under its sub-table (or dropped when the parameter no longer exists).
 
     Raises
     ------
@@ -209,19 +266,18 @@ def stage_params(config: Mapping[str, Any], stage: Stage) -> dict[str, Any]:
         If the section holds a key the stage does not know, or a value of another
         type than the default's (an integer is accepted for a float).
     """
+    where = f"config[{stage.name!r}]"
     section = config.get(stage.name, {})
     if not isinstance(section, Mapping):
-        raise InputError(f"config[{stage.name!r}]: expected a table of parameters, got {section!r}")
-    params = dict(stage.defaults)
-    for key, value in section.items():
-        if key not in params:
-            raise InputError(f"config[{stage.name!r}]: unknown parameter {key!r} (known: {', '.join(params)})")
-        default = params[key]
-        ok = type(value) is type(default) or (type(default) is float and type(value) is int)
-        if not ok:
-            raise InputError(f"config[{stage.name!r}][{key!r}]: expected a {type(default).__name__}, got {value!r}")
-        params[key] = type(default)(value)
-    return params
+        raise InputError(f"{where}: expected a table of parameters, got {section!r}")
+    if any(key in stage.renamed for key in section):
+        section = dict(section)
+        for key, table in stage.renamed.items():
+            if key in section:
+                value = section.pop(key)
+                if table is not None:
+                    section[table] = {key: value, **section.get(table, {})}
+    return merge_section(stage.params_type, section, where)
 
 
 def effective_config(config: Mapping[str, Any]) -> dict[str, Any]:
@@ -229,10 +285,33 @@ def effective_config(config: Mapping[str, Any]) -> dict[str, Any]:
     return {**config, **{s.name: stage_params(config, s) for s in STAGES}}
 
 
-def build_stages(config: Mapping[str, Any], *, start: str | None = None) -> list[tuple[Stage, Callable[[Step], Any]]]:
-    """``[(stage, step function)]`` of the registered stages from ``start`` (default: the first) on."""
+def build_stages(
+    config: Mapping[str, Any], *, start: str | None = None, stop: str | None = None
+) -> list[tuple[Stage, Callable[[Step], Any]]]:
+    """``[(stage, step function)]`` of the stages from ``start`` (default: the first) to ``stop`` (default: the last), both included."""
     first = 0 if start is None else STAGES.index(stage(start))
-    return [(s, s.factory(**stage_params(config, s))) for s in STAGES[first:]]
+    last = len(STAGES) - 1 if stop is None else STAGES.index(stage(stop))
+    return [(s, s.factory(**stage_params(config, s))) for s in STAGES[first : last + 1]]
+
+
+def previous_topics(nodes: Iterable[Stage]) -> tuple[str, ...]:
+    """The topics ``nodes`` read from the previous step, each once."""
+    return tuple(dict.fromkeys(t for s in nodes for t in s.reads_previous))
+
+
+def graph_lines() -> list[str]:
+    """The graph as ``microservo stages`` prints it (and the README shows it): each node, what it reads and writes."""
+    lines = []
+    for s in GRAPH:
+        lines.append(f"{s.name:<12} {s.summary}")
+        if s.reads:
+            lines.append(f"{'':<12}   reads     {', '.join(s.reads)}")
+        if s.reads_previous:
+            lines.append(f"{'':<12}   previous  {', '.join(s.reads_previous)}  (of the step before)")
+        lines.append(f"{'':<12}   writes    {', '.join(s.writes)}")
+        if s.params is not None:
+            lines.append(f"{'':<12}   params    config[{s.name!r}]: {s.params.replace(':', '.')}")
+    return lines
 
 
 def run(
@@ -243,8 +322,10 @@ def run(
 ) -> int:
     """Run the stages on every step of ``source`` and hand each completed step to ``sink``.
 
-    Every stage function with an ``observe`` method sees each completed step
-    (all stages' outputs) before the sink does.
+    A step whose :attr:`Step.previous` is None gets the messages of the step
+    completed before it on the topics the stages read from the previous step
+    (a closed loop); a source that gives them itself (a log: a re-run, open
+    loop) keeps its own.
 
     Parameters
     ----------
@@ -260,22 +341,24 @@ def run(
     count = 0
     clock = time.perf_counter
     steps = iter(source)
-    observers = [fn.observe for _, fn in stages if hasattr(fn, "observe")]
+    wanted = previous_topics(s for s, _ in stages)
+    previous: dict[str, Any] = {}
     while True:
         t0 = clock()
         step = next(steps, None)
         if step is None:
             break
+        if step.previous is None:
+            step = Step(step.frame, step.t_ns, step.messages, previous)
         if timings is not None:
             timings["source"] = timings.get("source", 0.0) + clock() - t0
         for s, fn in stages:
-            if any(t in step.messages for t in s.inputs):
+            if any(t in step.messages for t in s.reads):
                 t0 = clock()
                 step = step.with_outputs(s, fn(step))
                 if timings is not None:
                     timings[s.name] = timings.get(s.name, 0.0) + clock() - t0
-        for observe in observers:
-            observe(step)
+        previous = {t: step.messages[t] for t in wanted if t in step.messages}
         t0 = clock()
         sink(step)
         if timings is not None:

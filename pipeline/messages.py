@@ -281,6 +281,7 @@ class ObjectFeatures(Record):
     axis_point_px: Vec2 | None = None
     axis_offset_std_px: float | None = None
     cap_points: int | None = None
+    blur_px: float | None = None
 
     FIELD_DOCS: ClassVar[dict[str, str]] = {
         "status": "ok, or why the object was not (fully) measured in this view",
@@ -294,6 +295,7 @@ class ObjectFeatures(Record):
         "axis_point_px": "a point of the image axis (the limbs' mid-line), (u, v) px",
         "axis_offset_std_px": "standard deviation of axis_point_px across the axis, px",
         "cap_points": "edge points of the end cap fitted for end_point_px",
+        "blur_px": "edge blur of the limbs, px: this frame's, else the one measured before (the next frame's area window)",
     }
 
 

@@ -360,7 +360,7 @@ class SyntheticStage:
 
 
 class MotionStageStep:
-    """The stage stage: sends ``/control``'s command to a :class:`StageDriver`, through its protocol only.
+    """The plant's step function (node ``plant`` of :data:`pipeline.loop.GRAPH`): sends ``/control``'s command to a :class:`StageDriver`, through its protocol only.
 
     Writes ``/stage``: ``commanded`` is what the driver accepted (the pose
     when it accepted it, and the velocity it will move at until the next

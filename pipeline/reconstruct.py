@@ -51,10 +51,12 @@ exceeds ``max_residual_px``).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from calibration import calibration_from_dict, point_covariance, reconstruct_direction, reconstruct_point
+from pipeline._params import from_section
 from pipeline.errors import InputError
 from pipeline.messages import OBJECTS, ObjectFeatures, ObjectPose, PosesMessage
 
@@ -65,6 +67,7 @@ __all__ = [
     "diameter_from_views",
     "reconstruct_object",
     "calibration_param",
+    "ReconstructParams",
     "ReconstructStage",
 ]
 
@@ -75,6 +78,33 @@ MEASURED = ("ok", "partly_blocked", "partly_out_of_view", "one_limb", "end_not_f
 _MAX_COND = 1e10
 
 _CAMERAS = ("i", "j")
+
+
+@dataclass(frozen=True)
+class ReconstructParams:
+    """The reconstruct stage's parameters (:func:`reconstruct_object` takes its defaults from here).
+
+    Attributes
+    ----------
+    calibration : dict
+        calibration.json's content (the run configuration carries it, so a
+        log re-runs with its own calibration); read on the first step.
+        Without one (``{}``, the default) the stage writes nothing.
+    floor_end_px, floor_phi_rad : float
+        Added in quadrature to each end point's and angle's standard deviation (px, rad).
+    max_residual_px : float
+        Largest residual of the four image equations for consistent views
+        (px; above it the status is ``views_disagree``).
+    diameter_a_um, diameter_b_um : float
+        Known diameters (0 for unknown), reported when no view measured one.
+    """
+
+    calibration: dict = field(default_factory=dict)
+    floor_end_px: float = 0.01
+    floor_phi_rad: float = 1e-5
+    max_residual_px: float = 1.0
+    diameter_a_um: float = 0.0
+    diameter_b_um: float = 0.0
 
 
 def _direction(phi: float) -> np.ndarray:
@@ -174,9 +204,9 @@ def reconstruct_object(
     feature_i: ObjectFeatures,
     feature_j: ObjectFeatures,
     *,
-    floor_end_px: float = 0.01,
-    floor_phi_rad: float = 1e-5,
-    max_residual_px: float = 1.0,
+    floor_end_px: float = ReconstructParams.floor_end_px,
+    floor_phi_rad: float = ReconstructParams.floor_phi_rad,
+    max_residual_px: float = ReconstructParams.max_residual_px,
     diameter_um: float | None = None,
 ) -> ObjectPose:
     """One object's pose from its features in both views (see the module docstring).
@@ -277,24 +307,15 @@ def calibration_param(doc, stage: str):
 class ReconstructStage:
     """The reconstruct stage: ``/cam_i/features`` and ``/cam_j/features`` -> ``/pose/raw``.
 
-    Parameters
-    ----------
-    calibration : dict
-        calibration.json's content (the run configuration carries it, so a
-        log re-runs with its own calibration); read on the first step.
-        Without one (``{}``, the default) the stage writes nothing.
-    floor_end_px, floor_phi_rad, max_residual_px : float
-        As :func:`reconstruct_object`.
-    diameter_a_um, diameter_b_um : float
-        Known diameters (0 for unknown), reported when no view measured one.
+    Parameters: the fields of :class:`ReconstructParams`.
     """
 
-    def __init__(self, *, calibration: dict, floor_end_px: float, floor_phi_rad: float, max_residual_px: float,
-                 diameter_a_um: float, diameter_b_um: float):  # fmt: skip
-        self._doc = calibration
+    def __init__(self, **params):
+        p = from_section(ReconstructParams, params)
+        self._doc = p.calibration
         self._calibration = None
-        self._options = {"floor_end_px": floor_end_px, "floor_phi_rad": floor_phi_rad, "max_residual_px": max_residual_px}
-        self._known = {"a": diameter_a_um or None, "b": diameter_b_um or None}
+        self._options = {"floor_end_px": p.floor_end_px, "floor_phi_rad": p.floor_phi_rad, "max_residual_px": p.max_residual_px}
+        self._known = {"a": p.diameter_a_um or None, "b": p.diameter_b_um or None}
 
     def __call__(self, step) -> PosesMessage | None:
         fi = step.messages.get("/cam_i/features")

@@ -1,10 +1,10 @@
-"""The servo loop on a synthetic stage: source, the tracking / control / stage stages, and its measures.
+"""The servo loop on a synthetic motion stage: source, the tracking and control stages, the plant, and its measures.
 
 ``microservo servo`` runs :func:`run_servo`: each step the source reads the
 synthetic stage's true pose of b, logs it on ``/truth`` and either renders
-both cameras' images (the full loop: extract, reconstruct, track, detect,
-control, stage) or, with ``geometry_only``, draws noisy raw poses straight
-from the truth (track, detect, control, stage).  The controller acts on the
+both cameras' images (the full loop: extract, reconstruct, track, collision,
+control, plant) or, with ``geometry_only``, draws noisy raw poses straight
+from the truth (track, collision, control, plant).  The controller acts on the
 pipeline's estimates only.  Everything goes through the one loop of
 :mod:`pipeline.loop` into one :class:`pipeline.log.RunWriter`.
 
@@ -25,8 +25,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pipeline.collision import CollisionReport, Cylinder, detect
+from pipeline._params import as_section
 from pipeline.control import MODES, ControlConfig
-from pipeline.loop import Stage, Step, build_stages, effective_config, run
+from pipeline.loop import PLANT, Step, build_stages, effective_config, run
 from pipeline.messages import ObjectPose, PosesMessage
 from pipeline.motion_stage import (
     PLANTS,
@@ -47,7 +48,6 @@ __all__ = [
     "ServoScenario",
     "ServoSummary",
     "TruthMonitor",
-    "MOTION_STAGE",
     "geometry_source",
     "rendered_source",
     "source_steps",
@@ -120,7 +120,7 @@ def geometry_source(scenario: ServoScenario, stage: StageDriver, clock: Simulate
     (``pose_noise_um`` on each coordinate of the end centre, ``axis_noise`` on
     each component of the axis, renormalised); b has no measurement during
     the scenario's dropouts.  The stage is read afresh at every step, so the
-    stage stage's command of step k shows in step k + 1; ``clock`` (a
+    plant's command of step k shows in step k + 1; ``clock`` (a
     synthetic stage's) is set to each step's time first.
     """
     rng = np.random.default_rng(scenario.seed)
@@ -255,14 +255,12 @@ class TruthMonitor:
         return report
 
 
-#: The motion stage's entry in the loop (the plant: built around the run's stage driver, not in the registry).
-MOTION_STAGE = Stage("stage", ("/control",), "/stage", MotionStageStep, {})
-
-
 def servo_config(scenario: ServoScenario, calibration: dict | None = None) -> dict:
     """The run configuration the stages take their parameters from (and the log records).
 
-    ``calibration`` (calibration.json's content) is what the vision stages
+    Sections ``source`` and ``plant`` record what the source (the noise of
+    the geometry-only poses, the dropouts) and the plant (the motion stage's
+    model and limits) were given.  ``calibration`` (calibration.json's content) is what the vision stages
     measure with; without it (geometry-only) they have nothing to do.
     """
     vision = {}
@@ -271,11 +269,16 @@ def servo_config(scenario: ServoScenario, calibration: dict | None = None) -> di
         vision = {"extract": dict(parts), "reconstruct": dict(parts)}
     return effective_config(
         {
+            # what the source and the plant were given (they are not re-run: a re-run keeps /truth, the raw poses, /stage)
+            "source": {"dt_s": scenario.dt_s, "pose_noise_um": scenario.pose_noise_um, "axis_noise": scenario.axis_noise,
+                       "dropouts_s": [list(d) for d in scenario.dropouts_s], "image_every": scenario.image_every, "seed": scenario.seed},
+            "plant": {"plant": scenario.stage_plant, "lag_s": scenario.stage_lag_s, "disturbance_um_s": scenario.stage_disturbance_um_s,
+                      **as_section(scenario.limits)},
             **vision,
-            "track": {**_section(scenario.track), "stage_lag_s": scenario.stage_lag_s},
+            "track": {**as_section(scenario.track), "stage_lag_s": scenario.stage_lag_s},
             "collision": {"inflate_diameter_a_um": scenario.inflate_diameter_a_um},
             "control": {
-                **_section(scenario.control),
+                **as_section(scenario.control),
                 "stage_lag_s": scenario.stage_lag_s,
                 "desired_end_center_um": np.asarray(scenario.desired_end_center_um, float).tolist(),
                 "desired_axis": np.asarray(scenario.desired_axis, float).tolist(),
@@ -284,17 +287,12 @@ def servo_config(scenario: ServoScenario, calibration: dict | None = None) -> di
     )
 
 
-def _section(params) -> dict:
-    """A parameter dataclass's fields as a section of the run configuration (arrays as lists)."""
-    return {f.name: (v.tolist() if isinstance(v := getattr(params, f.name), np.ndarray) else v) for f in dataclasses.fields(params)}
-
-
 def rendered_source(scenario: ServoScenario, render, stage: StageDriver, clock: SimulatedClock | None = None) -> Iterator[Step]:
     """Steps of the full loop: ``/truth`` and both cameras' images, rendered at the stage's pose.
 
     ``render`` is the :class:`synth_images.Scenario` that holds the
     calibration, optics, sensor, gripper and platform; b's pose comes from
-    the stage at every step (the stage stage's command of step k shows in
+    the stage at every step (the plant's command of step k shows in
     step k + 1; ``clock`` as in :func:`geometry_source`).  Noise is seeded per frame.
     """
     from synth_images import Part, Scene, render_pair
@@ -384,7 +382,7 @@ def run_servo(
     vision = render is not None or frames is not None
     config = servo_config(scenario, calibration if vision else None) | (config_extra or {})
     stages = build_stages(config, start=None if vision else "track")
-    stages.append((MOTION_STAGE, MotionStageStep(stage)))
+    stages.append((PLANT, MotionStageStep(stage)))
     if frames is not None:
         source = source_steps(scenario, frames, stage, clock)
     else:
@@ -416,6 +414,13 @@ def run_servo(
     return monitor.summary
 
 
+#: The keys of a servo scenario's ``[servo]`` and ``[stage]`` tables (the motion stage's), which this reader takes.
+SERVO_KEYS = ("mode", "desired_end_center_um", "desired_axis", "k_pp", "k_pd", "eps_d", "inflate_diameter_a_um", "avoid_margin_um",
+              "avoid_rate_per_s", "pose_noise_um", "axis_noise", "image_every", "hold_after_lost_steps", "dropouts_s")
+STAGE_KEYS = ("plant", "lag_s", "max_speed_um_s", "max_tilt_rate_deg_s", "travel_um", "tilt_range_deg", "resolution_um",
+              "resolution_deg", "disturbance_um_s")
+
+
 def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario, object]:
     """Read a servo scenario: the render scenario's tables plus ``[servo]`` and ``[stage]``.
 
@@ -435,10 +440,10 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
     source = str(render.path)
     if "servo" not in render.tables:
         raise ScenarioError(f"{source}: missing table [servo] (a servo scenario needs b's goal and the controller)")
-    sv = render.tables["servo"]
-    st = render.tables.get("stage") or ScenarioTable({}, "stage", source, ())
+    sv = ScenarioTable(render.tables["servo"].data, "servo", source, SERVO_KEYS)
+    st = ScenarioTable(render.tables["stage"].data if "stage" in render.tables else {}, "stage", source, STAGE_KEYS)
     control_defaults, stage_defaults, track_defaults = ControlConfig(), StageLimits(), TrackConfig()
-    lag_s = st.number("lag_s", lo=0.0, hi=10.0, default=control_defaults.stage_lag_s, required=False)
+    lag_s = st.number("lag_s", lo=0.0, hi=10.0, default=ServoScenario.stage_lag_s, required=False)
     try:
         control = ControlConfig(
             mode=sv.string("mode", choices=MODES, default=control_defaults.mode, required=False),
@@ -464,12 +469,12 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
         raise  # names the file and the field already
     except ValueError as exc:
         raise ScenarioError(f"{source}: {exc}") from None
-    plant = st.string("plant", choices=PLANTS, default="velocity", required=False)
+    plant = st.string("plant", choices=PLANTS, default=ServoScenario.stage_plant, required=False)
     clipped = [key for key in ("max_speed_um_s", "max_tilt_rate_deg_s") if st.has(key)]
     if plant == "force" and clipped:
         raise ScenarioError(f"{source}: stage.{clipped[0]}: a force-driven plant (stage.plant = 'force') has no speed limit; "
                             "use plant = 'velocity' for a stage whose speed limits clip the command")  # fmt: skip
-    disturbance = st.number("disturbance_um_s", lo=0.0, default=0.0, required=False)
+    disturbance = st.number("disturbance_um_s", lo=0.0, default=ServoScenario.stage_disturbance_um_s, required=False)
     dropouts = sv.raw("dropouts_s", "an array of [start, end] times (s)", default=[], required=False)
     if not isinstance(dropouts, list) or any(
         not isinstance(d, list) or len(d) != 2 or not all(isinstance(x, (int, float)) for x in d) or not d[0] < d[1] for d in dropouts
@@ -497,11 +502,11 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
         stage_plant=plant,
         stage_lag_s=lag_s,
         stage_disturbance_um_s=disturbance,
-        inflate_diameter_a_um=sv.number("inflate_diameter_a_um", lo=0.0, default=0.0, required=False),
-        pose_noise_um=sv.number("pose_noise_um", lo=0.0, default=0.3, required=False),
-        axis_noise=sv.number("axis_noise", lo=0.0, default=1e-4, required=False),
+        inflate_diameter_a_um=sv.number("inflate_diameter_a_um", lo=0.0, default=ServoScenario.inflate_diameter_a_um, required=False),
+        pose_noise_um=sv.number("pose_noise_um", lo=0.0, default=ServoScenario.pose_noise_um, required=False),
+        axis_noise=sv.number("axis_noise", lo=0.0, default=ServoScenario.axis_noise, required=False),
         dropouts_s=tuple((float(t0), float(t1)) for t0, t1 in dropouts),
-        image_every=sv.integer("image_every", lo=1, hi=100_000, default=25, required=False),
+        image_every=sv.integer("image_every", lo=1, hi=100_000, default=ServoScenario.image_every, required=False),
         seed=render.run.seed,
     )
     if scenario.b.axis[2] <= 0 or scenario.desired_axis[2] <= 0:

@@ -94,7 +94,7 @@ from pipeline._validation import check_array, check_positive
 from pipeline.messages import ObjectPose, PosesMessage
 from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis
 
-__all__ = ["DRIVEN", "TrackConfig", "TrackEstimate", "Tracker", "TrackStage", "smooth", "driven_model", "imm_models"]
+__all__ = ["DRIVEN", "TrackConfig", "TrackParams", "TrackEstimate", "Tracker", "TrackStage", "smooth", "driven_model", "imm_models"]
 
 #: What drives b's filter: nothing (images alone: the IMM), the stage's commands (servo), the recorded stage positions.
 DRIVEN = ("none", "command", "stage_position")
@@ -136,6 +136,12 @@ class TrackConfig:
         Steps without an accepted measurement after which the track is ``lost``.
     axis_floor : float
         Variance added along the measured axis (1).
+    start_velocity_std_um_s, start_accel_std_um_s2 : float
+        Prior standard deviations of the end centre's velocity and acceleration
+        at a (re)start: an unknown velocity of the order of a stage's speed
+        (5 mm/s) and the acceleration of a fast micro-stage move (3000 µm/s²).
+    start_axis_rate_std_per_s, start_axis_accel_std_per_s2 : float
+        The same for the axis's rates (1/s, 1/s²).
     """
 
     dt_s: float = 0.02
@@ -155,10 +161,16 @@ class TrackConfig:
     max_rejections: int = 5
     max_coast_steps: int = 10
     axis_floor: float = 1e-8
+    start_velocity_std_um_s: float = 5000.0
+    start_accel_std_um_s2: float = 3000.0
+    start_axis_rate_std_per_s: float = 0.2
+    start_axis_accel_std_per_s2: float = 0.5
 
     def __post_init__(self):
         for name in ("dt_s", "accel_um_s2", "axis_accel_per_s2", "jerk_um_s3", "axis_jerk_per_s3", "fast_jerk_um_s3",
-                     "fast_axis_jerk_per_s3", "driven_accel_um_s2", "driven_axis_accel_per_s2", "stage_noise_um", "axis_floor"):  # fmt: skip
+                     "fast_axis_jerk_per_s3", "driven_accel_um_s2", "driven_axis_accel_per_s2", "stage_noise_um", "axis_floor",
+                     "start_velocity_std_um_s", "start_accel_std_um_s2", "start_axis_rate_std_per_s",
+                     "start_axis_accel_std_per_s2"):  # fmt: skip
             check_positive(getattr(self, name), name)
         if not self.stage_lag_s >= 0:
             raise ValueError(f"stage_lag_s: expected a number >= 0, got {self.stage_lag_s}")
@@ -175,6 +187,19 @@ class TrackConfig:
     def gate(self) -> float:
         """Largest accepted squared Mahalanobis distance."""
         return _chi2_6(self.gate_probability)
+
+
+@dataclass(frozen=True)
+class TrackParams(TrackConfig):
+    """The track stage's parameters: :class:`TrackConfig` plus ``keep_history``.
+
+    Attributes
+    ----------
+    keep_history : bool
+        Remember every step, for :meth:`TrackStage.smoothed` (an offline run).
+    """
+
+    keep_history: bool = False
 
 
 @dataclass(frozen=True)
@@ -361,11 +386,6 @@ def imm_models(config: TrackConfig) -> list[tuple[np.ndarray, np.ndarray]]:
     ]  # fmt: skip
 
 
-#: Prior standard deviations at a (re)start: an unknown velocity of the order of a stage's speed (5 mm/s) and an
-#: acceleration of a fast micro-stage move (3000 µm/s²); the axis's rates likewise (0.2 /s, 0.5 /s²).
-_START_STD = {"v": 5000.0, "a": 3000.0, "dv": 0.2, "da": 0.5}
-
-
 class Tracker:
     """One object's filter: driven by an input (``driven``) or the IMM from images alone.
 
@@ -443,8 +463,8 @@ class Tracker:
         else:
             x0[lay.d] = z[3:]
             p0[np.ix_(lay.d, lay.d)] = r[3:, 3:]
-        p0[lay.v, lay.v] = _START_STD["v"] ** 2
-        p0[lay.dv, lay.dv] = _START_STD["dv"] ** 2
+        p0[lay.v, lay.v] = self.config.start_velocity_std_um_s**2
+        p0[lay.dv, lay.dv] = self.config.start_axis_rate_std_per_s**2
         if self.driven:
             kf = _KalmanFilter(dim_x=self._dim, dim_z=6, dim_u=self._b.shape[1])
             (kf.F, q), kf.B = self.models[0], self._b
@@ -452,8 +472,8 @@ class Tracker:
             kf.x, kf.P = x0, p0
             self._filter = kf
             return True
-        p0[lay.v + 3, lay.v + 3] = _START_STD["a"] ** 2
-        p0[lay.dv + 3, lay.dv + 3] = _START_STD["da"] ** 2
+        p0[lay.v + 3, lay.v + 3] = self.config.start_accel_std_um_s2**2
+        p0[lay.dv + 3, lay.dv + 3] = self.config.start_axis_accel_std_per_s2**2
         filters = []
         for f, q in self.models:
             kf = _KalmanFilter(dim_x=self._dim, dim_z=6)
@@ -704,11 +724,11 @@ class TrackStage:
     """The tracking stage: one :class:`~pipeline.track.Tracker` per part, ``/pose/raw`` -> ``/pose/filtered``.
 
     b's filter is driven when ``driven`` says by what: ``command`` takes the
-    velocity and tilt rates the stage accepted at the previous step (the
-    ``commanded`` state of that step's ``/stage``, which the loop hands over
-    through :meth:`observe` once the step is complete); ``stage_position``
-    takes the recorded stage position (a ``/stage`` message with status
-    ``recorded`` in the step itself).
+    velocity and tilt rates the plant accepted at the previous step (the
+    ``commanded`` state of the previous step's ``/stage``,
+    :attr:`pipeline.loop.Step.previous`); ``stage_position`` takes the
+    recorded stage position (a ``/stage`` message with status ``recorded``
+    in the step itself).  Parameters: the fields of :class:`TrackParams`.
 
     A filtered pose keeps its value while the filter only predicts; its
     status says why (``predicted``, ``rejected``, ``lost``, ...).  With
@@ -716,28 +736,27 @@ class TrackStage:
     :meth:`smoothed` gives their smoothed poses at the end.
     """
 
-    def __init__(self, *, keep_history: bool = False, **params):
-        config = TrackConfig(**params)
+    def __init__(self, **params):
+        p = TrackParams(**params)
+        config = TrackConfig(**{f.name: getattr(p, f.name) for f in dataclasses.fields(TrackConfig)})
+        keep_history = p.keep_history
         self.config = config
         self.keep_history = keep_history
         self.trackers = {"a": Tracker(config, keep_history=keep_history),
                          "b": Tracker(config, driven=True, keep_history=keep_history)}  # fmt: skip
         # the recorded stage positions give b's end centre only: its axis comes from the images alone (the IMM)
         self._axis_b = Tracker(config, keep_history=keep_history) if config.driven == "stage_position" else None
-        self._command: np.ndarray | None = None  # the stage's accepted (velocity, tilt rates) for the coming interval
         self._steps: list[tuple[int, int, dict]] = []  # (t_ns, frame, {name: (history entry or None, diameter)})
-
-    def observe(self, step) -> None:
-        """Take the command the stage accepted at the completed ``step`` (``driven="command"``)."""
-        stage = step.messages.get("/stage")
-        if self.config.driven == "command" and stage is not None and stage.status != "recorded":
-            c = stage.commanded
-            self._command = np.concatenate([c.velocity_um_s, c.tilt_rate_rad_s or (0.0, 0.0)])
 
     def _input_b(self, step) -> np.ndarray | None:
         """b's input over the interval that ends at this step (None: no input known)."""
         if self.config.driven == "command":
-            return self._command
+            # the plant's accepted (velocity, tilt rates) at the previous step, for the interval since
+            stage = (step.previous or {}).get("/stage")
+            if stage is None or stage.status == "recorded":
+                return None
+            c = stage.commanded
+            return np.concatenate([c.velocity_um_s, c.tilt_rate_rad_s or (0.0, 0.0)])
         if self.config.driven == "stage_position":
             stage = step.messages.get("/stage")
             return None if stage is None or stage.status != "recorded" else np.asarray(stage.actual.position_um, float)

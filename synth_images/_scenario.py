@@ -568,15 +568,13 @@ SECTIONS = {
     "output": ("format", "jpeg_quality"),
     "gripper": ("grip_um", "finger_diameter_um", "finger_length_um", "closing_azimuth_deg"),
     "platform": ("width_um", "thickness_um"),
-    # read by pipeline.servo (servo scenarios, see _OTHER_READERS); a render of such a file ignores them
-    "servo": ("mode", "desired_end_center_um", "desired_axis", "k_pp", "k_pd", "eps_d", "inflate_diameter_a_um",
-              "avoid_margin_um", "avoid_rate_per_s", "pose_noise_um", "axis_noise", "image_every",
-              "hold_after_lost_steps", "dropouts_s"),
-    "stage": ("plant", "lag_s", "max_speed_um_s", "max_tilt_rate_deg_s", "travel_um", "tilt_range_deg", "resolution_um",
-              "resolution_deg", "disturbance_um_s"),
-    "source": ("path", "cam_i", "cam_j", "topic_i", "topic_j", "fps", "capture_i", "capture_j"),
+    # read by other readers, which check their keys (see _OTHER_READERS); a render of such a file ignores them
+    "servo": (),
+    "stage": (),
+    "source": (),
 }  # fmt: skip
-#: The sections whose values other readers take, handed on in :attr:`Scenario.tables`.
+#: The sections whose values other readers take (and whose keys they check: ``servo`` and ``stage``
+#: :func:`pipeline.servo.load_servo_scenario`, ``source`` ``microservo servo``), handed on in :attr:`Scenario.tables`.
 _OTHER_READERS = ("servo", "stage", "source")
 
 
@@ -619,5 +617,6 @@ def load_scenario(path, table: dict | None = None) -> Scenario:
     output = _output(top.sub("output", SECTIONS["output"], required=False), sensor)
     gripper = _optional(top.sub("gripper", SECTIONS["gripper"], required=False), Gripper, SECTIONS["gripper"])
     platform = _optional(top.sub("platform", SECTIONS["platform"], required=False), Platform, SECTIONS["platform"])
-    tables = {name: top.sub(name, SECTIONS[name]) for name in _OTHER_READERS if top.has(name)}
+    tables = {name: top.sub(name, tuple(top.data[name]) if isinstance(top.data[name], dict) else ())
+              for name in _OTHER_READERS if top.has(name)}  # fmt: skip
     return Scenario(path, run, calibration, a, b, trajectory, optics, sensor, gripper, platform, output, tables)

@@ -41,6 +41,7 @@ logged them, and smoothed afterwards by the same track over the log.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -199,7 +200,7 @@ def _errors(pose, part) -> tuple[float, float, float] | None:
 
 
 def _measure(seq: Sequence, seed: int):
-    """The raw poses of every frame (extract and reconstruct stages) and which parts had mutual blocking."""
+    """The raw poses of every frame (the vision stages: extract predicts from the track) and which parts had mutual blocking."""
     from calibration import calibration_to_dict
     from pipeline.loop import Step, build_stages, effective_config
     from pipeline.loop import run as run_loop
@@ -207,8 +208,9 @@ def _measure(seq: Sequence, seed: int):
 
     cal = calibration_to_dict(seq.scenes[0].calibration)
     known = {"diameter_a_um": DIAMETER_UM, "diameter_b_um": DIAMETER_UM}
-    cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known}})
-    stages = [(s, fn) for s, fn in build_stages(cfg) if s.name in ("extract", "reconstruct")]
+    cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known},
+                            "track": {"dt_s": 1.0 / FRAME_RATE_HZ}})  # fmt: skip
+    stages = build_stages(cfg, stop="track")
     blocked: list[dict] = []
     raw = []
 
@@ -233,7 +235,7 @@ def _track(raw: list, driven: str, stage: list | None = None, which: int | None 
     """The online filter's and the smoother's poses of a sequence of raw poses (the track's defaults, ``driven``).
 
     ``stage[k][which]`` is frame k's ``/stage``: the command the stage
-    accepted at k (observed after the step, as the loop does) or the position
+    accepted at k (step k + 1's previous-step ``/stage``, as the loop hands it) or the position
     it recorded at k (in the step).
     """
     from pipeline.loop import Step, effective_config, stage_params
@@ -244,12 +246,11 @@ def _track(raw: list, driven: str, stage: list | None = None, which: int | None 
     track = TrackStage(**stage_params(effective_config({"track": track_config}), registry_stage("track")))
     filtered = []
     for k, m in enumerate(raw):
-        step = Step(m.frame, m.t_ns, {"/pose/raw": m})
+        previous = {"/stage": stage[k - 1][which]} if driven == "command" and k > 0 else {}
+        step = Step(m.frame, m.t_ns, {"/pose/raw": m}, previous)
         if driven == "stage_position":
             step = step.with_message("/stage", stage[k][which])
         filtered.append(track(step))
-        if driven == "command":
-            track.observe(step.with_message("/stage", stage[k][which]))
     return filtered, track.smoothed()
 
 
@@ -472,9 +473,9 @@ def _judge_servo_log(path) -> int:
     run = open_run(path)
     track = TrackStage(**{**stage_params(run.config, registry_stage("track")), "keep_history": True})
     steps = list(run.steps(["/truth", "/pose/raw", "/pose/filtered", "/stage"]))
-    for step in steps:
-        track(step.without(["/pose/filtered"]))
-        track.observe(step)
+    for before, step in zip([None, *steps], steps):
+        previous = {"/stage": before.messages["/stage"]} if before is not None and "/stage" in before.messages else {}
+        track(dataclasses.replace(step.without(["/pose/filtered"]), previous=previous))
     smoothed = track.smoothed()
     dt = run.config["track"]["dt_s"]
     truth = np.array([st.messages["/truth"].objects["b"].end_center_um for st in steps])
@@ -640,16 +641,18 @@ def _harsh_measure(scenes: list, seed: int, jpeg: bool) -> dict[str, list]:
     import cv2
 
     from calibration import calibration_to_dict
-    from pipeline.loop import Step, build_stages, effective_config
+    from pipeline.loop import Step, build_stages, effective_config, previous_topics
     from synth_images import render_pair
 
     cal = calibration_to_dict(scenes[0].calibration)
     pipelines = {}
     for label, d in (("given", DIAMETER_UM), ("measured", 0.0)):
         known = {"diameter_a_um": d, "diameter_b_um": d}
-        cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known}})
-        pipelines[label] = [(s, fn) for s, fn in build_stages(cfg) if s.name in ("extract", "reconstruct")]
+        cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known},
+                                "track": {"dt_s": 1.0 / FRAME_RATE_HZ}})  # fmt: skip
+        pipelines[label] = build_stages(cfg, stop="track")
     raw: dict[str, list] = {label: [] for label in pipelines}
+    previous: dict[str, dict] = {label: {} for label in pipelines}  # each pipeline's previous step, as the loop hands it on
     for k, scene in enumerate(scenes):
         pair = render_pair(scene, np.random.default_rng([seed, k]))
         images = [pair.image_i, pair.image_j]
@@ -657,10 +660,11 @@ def _harsh_measure(scenes: list, seed: int, jpeg: bool) -> dict[str, list]:
             params = [cv2.IMWRITE_JPEG_QUALITY, HARSH_JPEG_QUALITY]
             images = [cv2.imdecode(cv2.imencode(".jpg", im, params)[1], cv2.IMREAD_UNCHANGED) for im in images]
         for label, stages in pipelines.items():
-            step = Step(k, int(round(k * 1e9 / FRAME_RATE_HZ)), {"/cam_i/image": images[0], "/cam_j/image": images[1]})
+            step = Step(k, int(round(k * 1e9 / FRAME_RATE_HZ)), {"/cam_i/image": images[0], "/cam_j/image": images[1]}, previous[label])
             for s, fn in stages:
                 step = step.with_outputs(s, fn(step))
             raw[label].append(step.messages["/pose/raw"])
+            previous[label] = {t: step.messages[t] for t in previous_topics(s for s, _ in stages) if t in step.messages}
     return raw
 
 

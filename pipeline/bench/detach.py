@@ -138,10 +138,10 @@ def candidates(scenario) -> list[tuple[str, str, dict]]:
 
 def study_run(scenario, changes: dict):
     """One candidate: the geometry-only loop without a log; returns its summary, contact start times and top-view series."""
-    from pipeline.loop import build_stages, run
+    from pipeline.loop import PLANT, build_stages, run
     from pipeline.motion_stage import MotionStageStep, SimulatedClock, StagePose, SyntheticStage, tilt_from_axis
     from pipeline.report import RunSeries
-    from pipeline.servo import MOTION_STAGE, TruthMonitor, geometry_source, servo_config
+    from pipeline.servo import TruthMonitor, geometry_source, servo_config
 
     changes = dict(changes)
     mass_s, held_um, eps_d = changes.pop("mass_s", None), changes.pop("held_um", None), changes.pop("eps_d", None)
@@ -159,7 +159,7 @@ def study_run(scenario, changes: dict):
     stages = build_stages(servo_config(sc), start="track")
     if held_um is not None:
         stages = [(s, _HeldDetach(fn, held_um) if s.name == "control" else fn) for s, fn in stages]
-    stages.append((MOTION_STAGE, MotionStageStep(stage)))
+    stages.append((PLANT, MotionStageStep(stage)))
     monitor = TruthMonitor(sc.desired_end_center_um, sc.desired_axis, sc.dt_s)
     rows = []
 

@@ -1,8 +1,10 @@
 """``microservo bench extract``: the extract stage on one 2448x2048 frame pair, tracking and first detection, vs OpenCV Canny.
 
 For each scenario, consecutive frames are rendered (from the middle of the
-sequence).  **Tracking**: one extract stage runs through them (the first few
-are its warm-up: detection, then tracking) and each later frame pair is
+sequence).  **Tracking**: the vision stages (extract, reconstruct, track)
+run through them as the loop runs them, the extract stage predicting from
+the previous frame's filtered poses (the first few frames are the warm-up:
+detection, then tracking), and the extract stage of each later frame pair is
 timed on its own.  **First detection**: a fresh stage (no prediction) is
 timed on one frame pair, again and again.  The peer is a plain full-frame
 ``cv2.Canny(image, 50, 150)`` of both images of the same frames, timed in the
@@ -31,13 +33,16 @@ def add_arguments(parser) -> None:
     parser.add_argument("--repeat", type=int, default=10, help="timed first detections per scenario (default 10)")
 
 
-def _stage(calibration):
+def _stages(sc):
+    """The vision stages (extract, reconstruct, track) on the scenario's rig, its parts' diameters known."""
     from calibration import calibration_to_dict
-    from pipeline.loop import effective_config, stage, stage_params
+    from pipeline.loop import build_stages, effective_config
 
-    cfg = effective_config({"extract": {"calibration": calibration_to_dict(calibration), "diameter_a_um": 985.0, "diameter_b_um": 985.0}})
-    spec = stage("extract")
-    return spec.factory(**stage_params(cfg, spec))
+    cal = calibration_to_dict(sc.calibration)
+    known = {"diameter_a_um": sc.a.diameter_um, "diameter_b_um": sc.b.diameter_um}
+    cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known},
+                            "track": {"dt_s": 1.0 / sc.run.frame_rate_hz}})  # fmt: skip
+    return build_stages(cfg, stop="track")
 
 
 def _ms(fn) -> float:
@@ -50,7 +55,7 @@ def run(args) -> int:
     import cv2
 
     from pipeline.bench._timing import print_table
-    from pipeline.loop import Step
+    from pipeline.loop import Step, previous_topics
     from synth_images import load_scenario, render_pair
 
     if args.frames < 1 or args.repeat < 1:
@@ -66,14 +71,23 @@ def run(args) -> int:
             scene, _ = sc.scene(k)
             pair = render_pair(scene, sc.frame_rng(k, "noise"))
             steps.append(Step(k, int(sc.run.frame_times_ns()[k]), {"/cam_i/image": pair.image_i, "/cam_j/image": pair.image_j}))
-        stage = _stage(sc.calibration)
-        for step in steps[:_WARMUP]:
-            stage(step)
-        tracking = [_ms(lambda s=step: stage(s)) for step in steps[_WARMUP:]]
-        statuses = sorted({f.status for m in stage(steps[-1]) for f in m.objects.values()})
+        stages = _stages(sc)
+        (extract_spec, extract), after = stages[0], stages[1:]
+        tracking, previous, features = [], {}, ()
+        for k, step in enumerate(steps):
+            step = Step(step.frame, step.t_ns, step.messages, previous)
+            t0 = time.perf_counter()
+            features = extract(step)
+            if k >= _WARMUP:
+                tracking.append((time.perf_counter() - t0) * 1e3)
+            step = step.with_outputs(extract_spec, features)
+            for spec, fn in after:
+                step = step.with_outputs(spec, fn(step))
+            previous = {t: step.messages[t] for t in previous_topics(s for s, _ in stages) if t in step.messages}
+        statuses = sorted({f.status for m in features for f in m.objects.values()})
         detection = []
         for r in range(args.repeat):
-            fresh = _stage(sc.calibration)
+            fresh = _stages(sc)[0][1]
             step = steps[r % len(steps)]
             detection.append(_ms(lambda f=fresh, s=step: f(s)))
         canny = [_ms(lambda s=step: (cv2.Canny(s.messages["/cam_i/image"], 50, 150), cv2.Canny(s.messages["/cam_j/image"], 50, 150)))

@@ -54,8 +54,8 @@ from pathlib import Path
 
 HELP = "run a rig's frames (any source) through extraction, reconstruction, tracking and collision detection into a run log"
 
-#: The stages ``process`` runs (the loop's registry up to the collision detector; there is no stage to control).
-PROCESS_STAGES = ("extract", "reconstruct", "track", "collision")
+#: The last stage ``process`` runs (the graph's stages up to the collision detector; there is no plant to control).
+LAST_STAGE = "collision"
 _LISTED = 20  # problem frames listed one by one in the summary
 #: Good frames over which unknown diameters are measured (their median): the first detections settle within a few.
 DIAMETER_FRAMES = 10
@@ -88,7 +88,7 @@ def process_config(description, calibration, diameters_um: dict) -> dict:
 
     cal = calibration_to_dict(calibration)
     diameters = {f"diameter_{name}_um": diameters_um.get(name) or 0.0 for name in ("a", "b")}
-    dt_s = description.frame_interval_s or 0.02
+    dt_s = frame_interval_s(description)
     return effective_config({
         "source": description.to_config(),
         "extract": {"calibration": cal, **diameters},
@@ -97,13 +97,21 @@ def process_config(description, calibration, diameters_um: dict) -> dict:
     })  # fmt: skip
 
 
-def measure_diameters(frames, calibration) -> tuple[dict[str, tuple[float, int]], list]:
+def frame_interval_s(description) -> float:
+    """The track's sample time for a source: its frame interval, else the track's default."""
+    from pipeline.track import TrackParams
+
+    return description.frame_interval_s or TrackParams.dt_s
+
+
+def measure_diameters(frames, calibration, dt_s: float) -> tuple[dict[str, tuple[float, int]], list]:
     """The parts' diameters measured from the images: the median over the first good frames.
 
-    The first :data:`DIAMETER_FRAMES` good frames go through the extract and
-    reconstruct stages with the diameters unknown (first detections of both
-    parts); each part's diameter is the median of the frames that measured
-    it, robust to a first detection that went wrong.
+    The first :data:`DIAMETER_FRAMES` good frames go through the vision
+    stages (extract, reconstruct, track: the extract stage predicts from the
+    track, whose sample time is ``dt_s``) with the diameters unknown (first
+    detections of both parts); each part's diameter is the median of the
+    frames that measured it, robust to a first detection that went wrong.
 
     Parameters
     ----------
@@ -127,8 +135,8 @@ def measure_diameters(frames, calibration) -> tuple[dict[str, tuple[float, int]]
     from pipeline.reconstruct import MEASURED
 
     cal = calibration_to_dict(calibration)
-    stages = [(s, fn) for s, fn in build_stages(effective_config({"extract": {"calibration": cal}, "reconstruct": {"calibration": cal}}))
-              if s.name in ("extract", "reconstruct")]  # fmt: skip
+    config = effective_config({"extract": {"calibration": cal}, "reconstruct": {"calibration": cal}, "track": {"dt_s": dt_s}})
+    stages = build_stages(config, stop="track")
     read: list = []
     values: dict[str, list[float]] = {"a": [], "b": []}
 
@@ -273,7 +281,7 @@ def process_source(
     t0 = time.perf_counter()
     read: list = []
     if any(name not in summary.diameters for name in ("a", "b")):
-        measured, read = measure_diameters(frames, calibration)
+        measured, read = measure_diameters(frames, calibration, frame_interval_s(description))
         for name in ("a", "b"):
             if name not in summary.diameters:
                 d, n = measured.get(name, (None, 0))
@@ -282,7 +290,7 @@ def process_source(
         read = list(itertools.islice(frames, 1))
     config = process_config(description, calibration, {name: d for name, (d, _) in summary.diameters.items()})
     config["source"]["diameters"] = {name: {"diameter_um": d, "from": where} for name, (d, where) in summary.diameters.items()}
-    stages = [(s, fn) for s, fn in build_stages(config) if s.name in PROCESS_STAGES]
+    stages = build_stages(config, stop=LAST_STAGE)
     track = next(fn for s, fn in stages if s.name == "track")
     attachments = {"calibration.json": json.dumps(config["extract"]["calibration"], indent=2).encode()}
     if description.kind == "recording":

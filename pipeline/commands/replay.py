@@ -12,7 +12,11 @@ Modes (one at a time):
   on, fed with the log's messages; ``--out`` writes the re-run as a new log,
   ``--diff`` lists the frames and fields where the re-run differs from the log
   (tolerances in :mod:`pipeline.log._replay`); ``--set STAGE.KEY=VALUE``
-  changes a stage parameter of the logged configuration first.
+  changes a stage parameter of the logged configuration first (a sub-table's
+  key as ``STAGE.TABLE.KEY``: ``extract.measure.search_px``).  What a stage
+  reads from the previous step is the logged previous step (open loop); a
+  stage that cannot run at a frame (extract where the log holds no images)
+  keeps its logged output there, and the command says at how many.
 
 ``--topics`` and ``--start`` / ``--end`` (seconds from the first message)
 restrict every mode.  Exit codes: 0; 1 when ``--diff`` finds differences;
@@ -268,23 +272,31 @@ def _rerun(run_log, args, start_ns, end_ns) -> int:
         section, _, name = key.partition(".")
         if not (section and name and _):
             raise ValueError(f"--set: expected STAGE.KEY=VALUE, got {item!r}")
-        config.setdefault(section, {})[name] = _parse_value(value)
+        stage(section)  # a stage's parameters only (the source and the plant are not re-run)
+        table = config.setdefault(section, {})
+        *path, leaf = name.split(".")  # a sub-table's key: extract.measure.search_px
+        for part in path:
+            table = table.setdefault(part, {})
+        table[leaf] = _parse_value(value)
     config = effective_config(config)
     out = Path(args.out) if args.out else None
-    differences = rerun(run_log, args.rerun_from, config=config, out=out, overwrite=args.force,
-                        start_ns=start_ns, end_ns=end_ns, compare=args.diff,
-                        note={"set": json.dumps(args.set)})  # fmt: skip
+    result = rerun(run_log, args.rerun_from, config=config, out=out, overwrite=args.force,
+                   start_ns=start_ns, end_ns=end_ns, compare=args.diff, note={"set": json.dumps(args.set)})  # fmt: skip
     if out is not None:
         print(f"re-ran from {args.rerun_from}: wrote {out}")
+    for name, count in result.not_rerun.items():
+        if count:
+            print(f"  stage {name}: {count} of {result.steps} frames not re-run (none of its inputs in the log there: "
+                  "its logged outputs kept)")  # fmt: skip
     if not args.diff:
         return 0
     print(f"diff of the re-run from {args.rerun_from} against the log (numbers equal within {ATOL:g} + {RTOL:g}*|logged|, "
           "everything else exactly):")  # fmt: skip
-    if not differences:
+    if not result.differences:
         print("  no differences")
         return 0
     by_stage: dict[tuple[str, str], list] = {}
-    for d in differences:
+    for d in result.differences:
         by_stage.setdefault((d.stage, d.topic), []).append(d)
     for (name, topic), frames in by_stage.items():
         print(f"  stage {name} ({topic}): {len(frames)} frames differ: {_ranges([d.frame for d in frames])}")

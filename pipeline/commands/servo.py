@@ -30,14 +30,20 @@ def add_arguments(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+#: The keys of a servo scenario's ``[source]`` table, which :func:`scenario_source` takes.
+SOURCE_KEYS = ("path", "cam_i", "cam_j", "topic_i", "topic_j", "fps", "capture_i", "capture_j")
+
+
 def scenario_source(render):
     """The frame source a servo scenario's ``[source]`` table names (None without one)."""
     from pipeline.errors import ScenarioError
     from pipeline.sources import CaptureSource, open_source
 
-    t = render.tables.get("source")
-    if t is None:
+    from synth_images import ScenarioTable
+
+    if "source" not in render.tables:
         return None
+    t = ScenarioTable(render.tables["source"].data, "source", str(render.path), SOURCE_KEYS)
     base = render.path.parent
     captures = [t.raw(k, "a device index, a stream URL or a video file", required=False) for k in ("capture_i", "capture_j")]
     if any(c is not None for c in captures):

@@ -50,7 +50,7 @@ from pipeline.extract._measure import (  # noqa: E402
     measure_limbs,
     window_for_blur,
 )
-from pipeline.extract._stage import ExtractStage  # noqa: E402
+from pipeline.extract._stage import ExtractStageParams, ExtractStage, predicted_pose  # noqa: E402
 from pipeline.extract._view import (  # noqa: E402
     STATUSES,
     ExtractParams,
@@ -65,6 +65,8 @@ from pipeline.extract._view import (  # noqa: E402
 __all__ = [
     "STATUSES",
     "ExtractStage",
+    "ExtractStageParams",
+    "predicted_pose",
     "ExtractParams",
     "MeasureParams",
     "DetectParams",

@@ -1,60 +1,59 @@
-"""The extract stage: both cameras' images -> both cameras' features, tracking each object from frame to frame.
+"""The extract stage: both cameras' images -> both cameras' features, each object predicted by the track.
 
 Per step (:class:`ExtractStage`):
 
-1. **Prediction.**  Each object's pose is predicted from the stage's own last
-   two reconstructions (constant velocity of the end centre and the axis, to
-   the step's time, at most two of their intervals ahead).  Without one (the first frames, or after
-   ``lost_after_frames`` frames in a row without a pose) the object is found
-   by a first detection over the full frame.
+1. **Prediction.**  Each object's pose at the step's time is the previous
+   step's filtered pose (``/pose/filtered``, the track's) moved on by its
+   velocity and axis rate.  Without one (the first frame, a part the track
+   does not hold, or has ``lost``) the object is found by a first detection
+   over the full frame.
 2. **Limbs** in both views near the predicted (or detected) outlines
    (:func:`pipeline.extract.measure_view`); another object's predicted
    silhouette is avoided, which assigns edges when the two overlap in a view.
    A part lost near its prediction is re-acquired by a first detection at
    once; an end cap not found near its predicted place is searched for
    again, three times the first detection's radius along the axis either way.
+   The area window follows the edge blur measured before: the previous
+   step's features carry it (``blur_px``).
 3. **Tilt.**  The object's 3-D axis from both views' image axes of this frame
    (:func:`pipeline.reconstruct.axis_from_angles`) and its diameter from the
    limbs' distances give each view's end ellipse; when a view has no axis the
    prediction's axis (or, lacking one, a flat cap) is used.
 4. **End points** from the caps with those ellipses
    (:func:`pipeline.extract.finish_view`).
-5. The stage reconstructs the poses itself
-   (:func:`pipeline.reconstruct.reconstruct_object`, as the reconstruct stage
-   will) to predict the next step.
 
-The state flows inside the stage: it needs no output of a later stage, and
-the loop stays as it is.
+Everything the stage takes from before comes from the previous step's
+messages (:data:`pipeline.loop.STAGES` declares them), so a re-run from a
+log reproduces each frame whose images the log holds.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections import deque
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from calibration import reconstruct_direction, reconstruct_point
-from pipeline.extract._detect import DetectParams
-from pipeline.extract._geometry import cap_matrix
-from pipeline.extract._measure import MeasureParams
+from calibration import reconstruct_direction
+from pipeline._params import from_section
 from pipeline.collision import Cylinder
-from pipeline.log._images import pixels_of
+from pipeline.extract._geometry import cap_matrix
 from pipeline.extract._view import ExtractParams, ViewMeasurement, finish_view, measure_view, unavailable_features
-from pipeline.messages import OBJECTS, FeaturesMessage
-from pipeline.reconstruct import MEASURED, calibration_param, diameter_from_views, reconstruct_object
+from pipeline.log._images import pixels_of
+from pipeline.messages import OBJECTS, FeaturesMessage, ObjectPose
+from pipeline.reconstruct import calibration_param, diameter_from_views
 
-__all__ = ["ExtractStage"]
+__all__ = ["ExtractStageParams", "ExtractStage", "predicted_pose"]
 
 _CAMERAS = ("i", "j")
-_MAX_RESIDUAL_PX = 1.0  # views disagreeing by more are not used to predict (as the reconstruct stage's default)
-_MAX_EXTRAPOLATION = 2.0  # a prediction goes at most two of its intervals past the last pose (speeds change over gaps)
 
 
-class ExtractStage:
-    """The extract stage: ``/cam_i/image``, ``/cam_j/image`` -> ``/cam_i/features``, ``/cam_j/features``.
+@dataclass(frozen=True)
+class ExtractStageParams(ExtractParams):
+    """The extract stage's parameters: :class:`ExtractParams` plus the rig's calibration and the parts' diameters.
 
-    Parameters
+    Attributes
     ----------
     calibration : dict
         calibration.json's content (carried by the run configuration); read on
@@ -64,40 +63,48 @@ class ExtractStage:
     diameter_a_um, diameter_b_um : float
         Known diameters (``meta.json``), 0 when unknown: they check the first
         detection's widths and stand in when no view measures one.
-    search_px, detect_search_px : float
-        Search radius around a predicted outline and around a first detection (px).
-    blur_px : float
-        Edge blur assumed before one is measured (px).
-    lost_after_frames : int
-        Frames in a row without a pose after which an object is detected afresh.
-    limb_length_diameters, cap_fraction, margin_px : float
-        As :class:`pipeline.extract.MeasureParams`.
     """
 
-    def __init__(
-        self,
-        *,
-        calibration: dict,
-        diameter_a_um: float,
-        diameter_b_um: float,
-        search_px: float,
-        detect_search_px: float,
-        blur_px: float,
-        lost_after_frames: int,
-        limb_length_diameters: float,
-        cap_fraction: float,
-        margin_px: float,
-    ):
-        self._doc = calibration
+    calibration: dict = field(default_factory=dict)
+    diameter_a_um: float = 0.0
+    diameter_b_um: float = 0.0
+
+
+def predicted_pose(pose: ObjectPose | None, dt_s: float, known_diameter_um: float | None) -> Cylinder | None:
+    """A filtered pose moved on by ``dt_s``: end centre ``c + v dt``, axis ``(d + r dt) / |d + r dt|`` (``r`` its rate).
+
+    None (detect the object afresh) without a pose, without values, without
+    any diameter, or when the track has ``lost`` the object.  A pose without
+    rates (not the filter's) stays where it is.
+    """
+    if pose is None or pose.end_center_um is None or pose.axis is None or pose.status == "lost":
+        return None
+    diameter = pose.diameter_um or known_diameter_um
+    if not diameter:
+        return None
+    center = np.asarray(pose.end_center_um, float)
+    axis = np.asarray(pose.axis, float)
+    if pose.velocity_um_s is not None:
+        center = center + dt_s * np.asarray(pose.velocity_um_s, float)
+    if pose.axis_rate_per_s is not None:
+        axis = axis + dt_s * np.asarray(pose.axis_rate_per_s, float)
+    return Cylinder(center, axis / np.linalg.norm(axis), diameter)
+
+
+class ExtractStage:
+    """The extract stage: ``/cam_i/image``, ``/cam_j/image`` -> ``/cam_i/features``, ``/cam_j/features``.
+
+    Reads the previous step's ``/pose/filtered`` (the prediction) and
+    features (the blur measured before).  Parameters: the fields of
+    :class:`ExtractStageParams` (its sub-tables ``measure`` and ``detect`` as dicts).
+    """
+
+    def __init__(self, **params):
+        config = from_section(ExtractStageParams, params)
+        self._doc = config.calibration
         self._calibration = None
-        self._known = {"a": diameter_a_um or None, "b": diameter_b_um or None}
-        measure = MeasureParams(search_px=search_px, limb_length_diameters=limb_length_diameters, cap_fraction=cap_fraction,
-                                margin_px=margin_px)  # fmt: skip
-        self.params = ExtractParams(measure=measure, detect=DetectParams(), detect_search_px=detect_search_px, blur_px=blur_px)
-        self.lost_after_frames = int(lost_after_frames)
-        self._history: dict[str, deque] = {name: deque(maxlen=2) for name in OBJECTS}
-        self._misses = dict.fromkeys(OBJECTS, 0)
-        self._blur: dict[str, dict[str, float]] = {cam: {} for cam in _CAMERAS}  # camera -> object -> last measured blur (px)
+        self._known = {"a": config.diameter_a_um or None, "b": config.diameter_b_um or None}
+        self.params = ExtractParams(**{f.name: getattr(config, f.name) for f in dataclasses.fields(ExtractParams)})
 
     @property
     def calibration(self):
@@ -105,61 +112,43 @@ class ExtractStage:
             self._calibration = calibration_param(self._doc, "extract")
         return self._calibration
 
-    def prior(self, name: str, t_ns: int) -> Cylinder | None:
-        """The predicted pose of object ``name`` at ``t_ns`` (None: detect it)."""
-        hist = self._history[name]
-        if not hist:
-            return None
-        t1, c1, d1, diameter = hist[-1]
-        t0, c0, d0, _ = hist[0]
-        if len(hist) == 1 or t1 <= t0:
-            return Cylinder(c1, d1, diameter)
-        k = min((t_ns - t1) / (t1 - t0), _MAX_EXTRAPOLATION)
-        axis = d1 + k * (d1 - d0)
-        return Cylinder(c1 + k * (c1 - c0), axis / np.linalg.norm(axis), diameter)
+    def _priors(self, step) -> dict[str, Cylinder | None]:
+        """Each object's predicted pose at the step's time, from the previous step's ``/pose/filtered``."""
+        poses = (step.previous or {}).get("/pose/filtered")
+        if poses is None:
+            return dict.fromkeys(OBJECTS)
+        dt_s = (step.t_ns - poses.t_ns) * 1e-9
+        return {name: predicted_pose(poses.objects[name], dt_s, self._known[name]) for name in OBJECTS}
 
-    def _remember(self, name, t_ns, fi, fj, axis, diameter) -> None:
-        """Keep this step's pose of ``name`` for the next prediction (or count a miss).
-
-        ``axis`` and ``diameter`` are this frame's, from both views' limbs (None where not measured).
-        """
-        cal = self.calibration
-        center = None
-        if axis is not None and fi.end_point_px is not None and fj.end_point_px is not None:
-            rec = reconstruct_point(cal, fi.end_point_px, fj.end_point_px)
-            if rec.residual_px <= _MAX_RESIDUAL_PX:
-                center = rec.point_um
-            diameter = diameter or self._known[name]
-        else:
-            pose = reconstruct_object(cal, fi, fj, diameter_um=self._known[name])
-            if pose.status in MEASURED:
-                center, axis, diameter = np.array(pose.end_center_um), np.array(pose.axis), pose.diameter_um
-        if center is not None and diameter:
-            self._history[name].append((t_ns, center, axis, diameter))
-            self._misses[name] = 0
-            return
-        self._misses[name] += 1
-        if self._misses[name] >= self.lost_after_frames:
-            self._history[name].clear()
+    @staticmethod
+    def _blur_before(step) -> dict[str, dict[str, float]]:
+        """Camera -> object -> the edge blur carried by the previous step's features (px)."""
+        out: dict[str, dict[str, float]] = {}
+        for cam in _CAMERAS:
+            features = (step.previous or {}).get(f"/cam_{cam}/features")
+            objects = features.objects if features is not None else {}
+            out[cam] = {name: f.blur_px for name, f in objects.items() if f.blur_px is not None}
+        return out
 
     def __call__(self, step) -> tuple[FeaturesMessage, FeaturesMessage] | None:
         if not self._doc:
             return None
         cal = self.calibration
-        priors = {name: self.prior(name, step.t_ns) for name in OBJECTS}
+        priors = self._priors(step)
+        blur_before = self._blur_before(step)
+        blur = {cam: dict(blur_before[cam]) for cam in _CAMERAS}
         images = {cam: pixels_of(step.messages.get(f"/cam_{cam}/image")) for cam in _CAMERAS}
         measured: dict[str, dict[str, ViewMeasurement] | None] = dict.fromkeys(_CAMERAS)
         for cam, image in images.items():
             if image is not None:
                 measured[cam] = measure_view(image, cal.cameras[cam], priors, diameters_um=self._known, params=self.params,
-                                             blur_px=self._blur[cam])  # fmt: skip
+                                             blur_px=blur_before[cam])  # fmt: skip
         caps: dict[str, dict] = {cam: {} for cam in _CAMERAS}
-        limbs_3d: dict[str, tuple] = {}  # this frame's (axis, diameter) of each object from both views' limbs
         for name in OBJECTS:
             limbs = {cam: measured[cam][name].limbs for cam in _CAMERAS if measured[cam] is not None}
             for cam, limb in limbs.items():
                 if limb is not None and math.isfinite(limb.blur_px):
-                    self._blur[cam][name] = limb.blur_px
+                    blur[cam][name] = limb.blur_px
             axis = diameter = None
             if all(limbs.get(cam) is not None for cam in _CAMERAS):
                 try:
@@ -171,7 +160,6 @@ class ExtractStage:
                              for cam, lb in limbs.items()}  # fmt: skip
                     est = diameter_from_views(cal, axis, views)
                     diameter = est[0] if est is not None else None
-            limbs_3d[name] = (axis, diameter)
             prior = priors[name]
             if axis is None and prior is not None:
                 axis = prior.axis
@@ -180,13 +168,14 @@ class ExtractStage:
             if axis is not None and diameter:
                 for cam in _CAMERAS:
                     caps[cam][name] = cap_matrix(cal.cameras[cam], axis, diameter)
-        features = {}
+        messages = []
         for cam in _CAMERAS:
             if measured[cam] is None:
-                features[cam] = unavailable_features("missing_frame")
-                continue
-            features[cam] = finish_view(images[cam], cal.cameras[cam], measured[cam], caps[cam], params=self.params,
-                                        blur_px=self._blur[cam])  # fmt: skip
-        for name in OBJECTS:
-            self._remember(name, step.t_ns, features["i"][name], features["j"][name], *limbs_3d[name])
-        return tuple(FeaturesMessage(step.t_ns, step.frame, features[cam]) for cam in _CAMERAS)
+                features = unavailable_features("missing_frame")
+            else:
+                features = finish_view(images[cam], cal.cameras[cam], measured[cam], caps[cam], params=self.params,
+                                       blur_px=blur[cam])  # fmt: skip
+            # the blur goes on with the features, for the next step's area window
+            carried = {name: dataclasses.replace(f, blur_px=blur[cam].get(name)) for name, f in features.items()}
+            messages.append(FeaturesMessage(step.t_ns, step.frame, carried))
+        return tuple(messages)

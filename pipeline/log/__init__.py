@@ -11,7 +11,7 @@ from pipeline.log._images import EncodedImage, pixels_of
 from pipeline.log._layout import LAYOUT_NAME, foxglove_layout
 from pipeline.log._reader import LoggedMessage, Run, Salvage, TopicInfo, open_run
 from pipeline.log._recover import Recovery, recover
-from pipeline.log._replay import ABSENT, ATOL, RTOL, FieldDiff, FrameDiff, diff_messages, rerun
+from pipeline.log._replay import ABSENT, ATOL, RTOL, FieldDiff, FrameDiff, Rerun, diff_messages, rerun
 from pipeline.log._scene import image_annotations, scene_update
 from pipeline.log._topics import DERIVED_TOPICS, IMAGE_TOPICS, TOPICS, Topic
 from pipeline.log._writer import DEFAULT_COMPRESSION_LEVEL, METADATA_NAME, UNIX_TIME_FROM_NS, RunWriter, versions
@@ -31,6 +31,7 @@ __all__ = [
     "TOPICS",
     "FieldDiff",
     "FrameDiff",
+    "Rerun",
     "LoggedMessage",
     "Run",
     "RunWriter",

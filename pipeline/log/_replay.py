@@ -1,11 +1,17 @@
 r"""Re-running stages on a log and comparing their outputs with the logged ones.
 
 :func:`rerun` feeds a log's messages into today's stages from a chosen stage
-on (:func:`pipeline.loop.build_stages`): the logged outputs of that stage and
-of every later stage are removed from each step, the stages recompute them,
-and the completed steps go to a new log and/or are compared with the logged
-outputs.  The re-run is open-loop: the logged images and upstream messages
-are what they were, whatever the re-run control would have commanded.
+on (:func:`pipeline.loop.build_stages`): at each step, the logged outputs of
+the stages that can run (the log holds a topic they read, or an earlier
+re-run stage writes one) are removed, the stages recompute them, and the
+completed steps go to a new log and/or are compared with the logged
+outputs.  A stage that cannot run at a step (the extract stage at a frame
+whose images the log does not hold) keeps its logged outputs there, and
+the result counts those steps.  The re-run is open loop: the logged images
+and upstream messages are what they were, and what a stage reads from the
+previous step (:attr:`pipeline.loop.Stage.reads_previous`) is the previous
+step *as logged*, whatever the re-run computed for it.  So an unchanged,
+deterministic pipeline reproduces the log exactly.
 
 Tolerances of the comparison (:func:`diff_messages`)
 ----------------------------------------------------
@@ -24,8 +30,9 @@ from __future__ import annotations
 
 import contextlib
 import json
+from collections import Counter
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from tqdm import tqdm
@@ -33,10 +40,10 @@ from tqdm import tqdm
 from pipeline.log._reader import Run
 from pipeline.log._topics import DERIVED_TOPICS
 from pipeline.log._writer import METADATA_NAME, RunWriter
-from pipeline.loop import Step, build_stages
+from pipeline.loop import Step, build_stages, previous_topics
 from pipeline.loop import run as run_loop
 
-__all__ = ["ABSENT", "ATOL", "RTOL", "FieldDiff", "FrameDiff", "diff_messages", "rerun"]
+__all__ = ["ABSENT", "ATOL", "RTOL", "FieldDiff", "FrameDiff", "Rerun", "diff_messages", "rerun"]
 
 #: Absolute tolerance of a number, in the field's own unit.
 ATOL = 1e-9
@@ -62,6 +69,26 @@ class FrameDiff:
     frame: int
     t_ns: int
     fields: tuple[FieldDiff, ...]
+
+
+@dataclass
+class Rerun:
+    """What :func:`rerun` did.
+
+    Attributes
+    ----------
+    steps : int
+        Steps re-run.
+    differences : list of FrameDiff
+        The outputs that differ from the logged ones (empty without comparing).
+    not_rerun : Counter
+        Stage name -> steps at which it could not run (none of its inputs in
+        the step) while the log holds its output there (kept as logged).
+    """
+
+    steps: int = 0
+    differences: list[FrameDiff] = field(default_factory=list)
+    not_rerun: Counter = field(default_factory=Counter)
 
 
 #: The value a :class:`FieldDiff` holds for a field (or message) one side does not have.
@@ -124,7 +151,9 @@ def rerun(
     run : Run
         The log.
     start : str
-        Name of the first stage to re-run (:data:`pipeline.loop.STAGES`).
+        Name of the first stage to re-run (:data:`pipeline.loop.STAGES`); it
+        and the later stages are re-run where the log holds their outputs (the
+        stages its run had).
     config : Mapping
         The run configuration for the stages (normally the logged one, maybe edited).
     out : Path, optional
@@ -142,22 +171,37 @@ def rerun(
 
     Returns
     -------
-    list of FrameDiff
-        The outputs that differ from the logged ones (empty when ``compare`` is False).
+    Rerun
+        The steps, the differences and the steps each stage could not re-run.
     """
-    stages = build_stages(config, start=start)
-    outputs = [t for s, _ in stages for t in s.outputs]
+    # the stages the run had: those whose outputs the log holds (a process log has no /control)
+    stages = [(s, fn) for s, fn in build_stages(config, start=start) if any(t in run.topics for t in s.writes)]
+    nodes = [s for s, _ in stages]
+    outputs = [t for s in nodes for t in s.writes]
+    before_topics = previous_topics(nodes)
     if out is None:
-        wanted = sorted(t for t in {*(i for s, _ in stages for i in s.inputs), *outputs} if t in run.topics)
+        wanted = sorted(t for t in {*(i for s in nodes for i in s.reads), *before_topics, *outputs} if t in run.topics)
     else:
         wanted = [t for t in run.decodable_topics() if t not in DERIVED_TOPICS]
     logged: dict[int, dict[str, object]] = {}
-    differences: list[FrameDiff] = []
+    result = Rerun()
 
     def source():
+        before: dict[str, object] = {}
         for step in run.steps(wanted, start_ns, end_ns):
             logged[step.t_ns] = {t: step.messages.get(t) for t in outputs}
-            yield step.without(outputs)
+            present = {t for t in step.messages if t not in outputs}
+            recomputed = []
+            for s in nodes:
+                if any(t in present for t in s.reads):
+                    recomputed += s.writes
+                    present.update(s.writes)
+                else:
+                    kept = [t for t in s.writes if t in step.messages]
+                    present.update(kept)
+                    result.not_rerun[s.name] += bool(kept)
+            yield Step(step.frame, step.t_ns, step.without(recomputed).messages, before)
+            before = {t: step.messages[t] for t in before_topics if t in step.messages}
 
     total = max((run.topics[t].count for t in wanted), default=0)
     steps = tqdm(source(), total=total, desc=f"re-run from {start}", unit="step", leave=False)
@@ -176,14 +220,14 @@ def rerun(
     def sink(step: Step) -> None:
         expected = logged.pop(step.t_ns)
         if compare:
-            for s, _ in stages:
-                for topic in s.outputs:
+            for s in nodes:
+                for topic in s.writes:
                     fields = diff_messages(expected[topic], step.messages.get(topic))
                     if fields:
-                        differences.append(FrameDiff(s.name, topic, step.frame, step.t_ns, tuple(fields)))
+                        result.differences.append(FrameDiff(s.name, topic, step.frame, step.t_ns, tuple(fields)))
         if writer is not None:
             writer.write_step(step)
 
     with writer or contextlib.nullcontext():
-        run_loop(steps, stages, sink)
-    return differences
+        result.steps = run_loop(steps, stages, sink)
+    return result

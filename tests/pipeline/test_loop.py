@@ -73,7 +73,7 @@ def test_sink_sees_every_step_in_order_and_count_is_returned():
 
 
 def test_registry_and_parameters():
-    assert stage("collision").output == "/collision"
+    assert stage("collision").writes == ("/collision",)
     with pytest.raises(ValueError, match="stage: expected one of extract, reconstruct, track, collision, control, got 'focus'"):
         stage("focus")
     with pytest.raises(ValueError, match="expected one of"):

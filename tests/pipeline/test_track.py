@@ -163,10 +163,11 @@ def track_run(truth, z, accepted, *, driven, blind=()):
     out = []
     for k, (p, d) in enumerate(z):
         b = ObjectPose(None, None, 985.0, "missing") if k in blind else ObjectPose(p, d, 985.0, "ok", R.ravel())
-        step = Step(k, k * 20_000_000, {"/pose/raw": PosesMessage(k * 20_000_000, k, {"a": a, "b": b})})
+        # the command the stage accepted at the previous step, as the loop hands it on
+        previous = {"/stage": StageMessage((k - 1) * 20_000_000, k - 1, "ok", accepted[k - 1], accepted[k - 1])} if k else {}
+        step = Step(k, k * 20_000_000, {"/pose/raw": PosesMessage(k * 20_000_000, k, {"a": a, "b": b})}, previous)
         est = track(step)
         out.append(est.objects["b"])
-        track.observe(step.with_message("/stage", StageMessage(step.t_ns, k, "ok", accepted[k], accepted[k])))
     return out
 
 

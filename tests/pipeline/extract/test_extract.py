@@ -8,7 +8,7 @@ import pytest
 from calibration import calibration_to_dict
 from pipeline.collision import Cylinder
 from pipeline.extract import extract_view
-from pipeline.loop import Step, effective_config, stage, stage_params
+from pipeline.loop import Step, build_stages, effective_config, stage, stage_params
 from synth_images import Dust
 
 from .scenes import DIAMETER_UM, RIG, render, scene, tilted
@@ -25,6 +25,13 @@ def extract_stage(calibration=RIG):
     config = effective_config({"extract": {"calibration": calibration_to_dict(calibration),
                                            "diameter_a_um": DIAMETER_UM, "diameter_b_um": DIAMETER_UM}})  # fmt: skip
     return spec.factory(**stage_params(config, spec))
+
+
+def vision_stages(calibration=RIG):
+    """The extract stage and the stages it predicts from (reconstruct, track: the previous step's filtered poses)."""
+    cal, known = calibration_to_dict(calibration), {"diameter_a_um": DIAMETER_UM, "diameter_b_um": DIAMETER_UM}
+    return build_stages(effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known}}),
+                        stop="track")  # fmt: skip
 
 
 def step_of(pair, k):

@@ -3,21 +3,28 @@
 import numpy as np
 
 from pipeline.extract import STATUSES
+from pipeline.loop import run as run_loop
 from pipeline.reconstruct import reconstruct_object
 
 from .scenes import RIG, render, scene, tilted
-from .test_extract import END_TOL, PHI_TOL, assert_matches_truth, extract_stage, step_of
+from .test_extract import END_TOL, PHI_TOL, assert_matches_truth, extract_stage, step_of, vision_stages
 
 POSITION_TOL_UM = 1.5  # 3x the raw target: what a frame with mutual blocking may be off without being marked
 
 
-def run(scenes, ext=None):
-    ext = ext or extract_stage()
-    out = []
-    for k, s in enumerate(scenes):
-        pair = render(s, seed=k)
-        fi, fj = ext(step_of(pair, k))
-        out.append((s, pair, {"i": fi, "j": fj}))
+def run(scenes):
+    """``[(scene, pair, {camera: features})]`` of a sequence through the vision stages, as the loop runs them."""
+    pairs, out = [], []
+
+    def steps():
+        for k, s in enumerate(scenes):
+            pairs.append(render(s, seed=k))
+            yield step_of(pairs[-1], k)
+
+    def sink(step):
+        out.append((scenes[step.frame], pairs[step.frame], {cam: step.messages[f"/cam_{cam}/features"] for cam in ("i", "j")}))
+
+    run_loop(steps(), vision_stages(), sink)
     return out
 
 
