@@ -3,7 +3,7 @@
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.loop import Step, build_stages, effective_config, run, stage, stage_params
+from pipeline.loop import Stage, Step, build_stages, effective_config, run, stage, stage_params
 from pipeline.messages import CollisionMessage, ObjectPose, PosesMessage
 
 A = ObjectPose((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), 4000.0, "ok")
@@ -95,3 +95,29 @@ def test_step_is_immutable_in_use():
     t = s.with_message("/collision", "x").without(["/truth"])
     assert set(s.messages) == {"/truth"} and set(t.messages) == {"/collision"}
     assert s.with_message("/collision", None) is s
+
+
+def test_each_step_gets_the_previous_steps_messages_on_the_declared_topics():
+    seen = []
+    probe = Stage("probe", "records what it gets of the step before", ("/truth",), ("/probe",), reads_previous=("/collision",))
+    stages = [*build_stages(effective_config({}), start="collision", stop="collision"), (probe, lambda step: seen.append(step.previous))]
+    steps = [Step(k, 20 * k, {"/truth": side_by_side(10.0 * k, 20 * k, k)}) for k in range(3)]
+    run(steps, stages, lambda step: None)
+    assert seen[0] == {}  # nothing before the first step
+    assert [p["/collision"].frame for p in seen[1:]] == [0, 1]  # the collision report of the step before
+    assert seen[2]["/collision"].clearance_um == pytest.approx(10.0, abs=1e-9)  # step 1's gap, exact
+    given = {"/collision": "logged"}  # a source that knows the step before (a log) keeps its own
+    seen.clear()
+    run([Step(5, 100, {"/truth": side_by_side(0.0)}, given)], stages, lambda step: None)
+    assert seen == [given]
+
+
+def test_an_older_logs_flat_extract_keys_are_read_into_their_sub_table():
+    old = {"extract": {"search_px": 10.0, "cap_fraction": 0.7, "lost_after_frames": 5, "blur_px": 3.0}}
+    params = stage_params(old, stage("extract"))
+    assert params["measure"]["search_px"] == 10.0 and params["measure"]["cap_fraction"] == 0.7
+    assert params["blur_px"] == 3.0 and "lost_after_frames" not in params  # the track decides when a part is lost now
+    with pytest.raises(InputError, match=r"config\['extract'\]\['measure'\]\['search_px'\]: expected a float, got 'x'"):
+        stage_params({"extract": {"measure": {"search_px": "x"}}}, stage("extract"))
+    with pytest.raises(InputError, match=r"config\['extract'\]\['detect'\]: unknown parameter 'size'"):
+        stage_params({"extract": {"detect": {"size": 1}}}, stage("extract"))

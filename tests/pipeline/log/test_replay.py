@@ -127,8 +127,8 @@ def test_rerun_with_a_changed_parameter_names_the_stage_and_frames(run_cli, appr
     assert rerun.config["collision"] == {"inflate_diameter_a_um": 400.0}
     assert rerun.attachments == open_run(approach_log).attachments  # scenario and layout, copied
     assert rerun.attachments["scenario.toml"] == b"gap = 500\n"
-    # the stage re-run and those downstream of it
-    assert rerun.metadata["microservo.rerun"]["stages"] == "collision,control"
+    # the stage re-run and those downstream of it that the run had (a log without /control had no controller)
+    assert rerun.metadata["microservo.rerun"]["stages"] == "collision"
     assert rerun.metadata["microservo.rerun"]["source"] == str(approach_log)
     old_steps, new_steps = list(open_run(approach_log).steps()), list(rerun.steps())
     for old, new_step in zip(old_steps, new_steps, strict=True):
