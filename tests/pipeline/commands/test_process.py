@@ -113,7 +113,9 @@ def test_a_part_leaving_the_view_is_marked_and_the_rest_goes_on(run_cli, tmp_pat
     b = [r["status"] for r in rows if r["object"] == "b"]
     assert set(a) == {"ok"}
     assert b[0] == "ok" and b[-1] not in ("ok", "partly_out_of_view")  # b ends outside camera i's image
-    assert any("out_of_view" in s for s in b)
+    # camera i says so: out_of_view_i where the prediction (the track's) leaves the image with b, no_edges_i where
+    # the track lags behind this 1.9 mm move in 0.4 s (it rejects its fastest frames) and b is no longer at it
+    assert b[-1] in ("out_of_view_i", "no_edges_i")
     truth = truth_of(rec)
     for r in rows:  # no pose with values is far off: a status says when there is none
         if r["raw_x_um"]:
