@@ -12,6 +12,8 @@ from pipeline.messages import ObjectPose, PosesMessage, StageMessage, StageState
 from pipeline.motion_stage import SimulatedClock, StagePose, SyntheticStage, axis_from_tilt, tilt_from_axis
 from pipeline.track import TrackConfig, Tracker, TrackStage, driven_model, imm_models, smooth
 
+from .track_sequence import REFERENCE, all_runs
+
 SIGMA_UM, SIGMA_AXIS = 0.02, 5e-6  # the rendered rig's raw errors per coordinate (bench accuracy: 0.035 µm, 0.0012 deg RMS)
 R = np.diag([SIGMA_UM**2] * 3 + [SIGMA_AXIS**2] * 3)
 DT = 0.02
@@ -340,3 +342,19 @@ def test_the_models_and_config_are_checked():
         driven_model(TrackConfig())
     with pytest.raises(ValueError, match="switch_probability"):
         dataclasses.replace(TrackConfig(), switch_probability=1.0)
+
+
+def test_the_speed_up_left_every_output_as_it_was():
+    # a refactor-equivalence check, not a correctness test: the trackers' outputs on a seeded sequence through every
+    # path (start, gating, coasting, restart, smoothing; all three kinds of filter) against those of track.py before
+    # its speed-up (tests/pipeline/track_sequence.py wrote data/track_reference.npz at commit ccf190b)
+    reference = np.load(REFERENCE)
+    now = all_runs()
+    assert sorted(now) == sorted(reference.files)
+    for key in reference.files:
+        if key.endswith(".status"):
+            assert list(now[key]) == list(reference[key]), key
+        else:
+            # 1e-9 of the array's largest entry: the same arithmetic up to reassociation (the smallest covariance
+            # entries are differences of large ones)
+            np.testing.assert_allclose(now[key], reference[key], rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(reference[key])), err_msg=key)
