@@ -226,49 +226,71 @@ class _Layout:
     v: np.ndarray
     d: np.ndarray
     dv: np.ndarray
+    dim: int
     tilt: bool = False  # d holds the stage's two tilts, dv their rates (the measured axis is d(theta))
     jitter: np.ndarray | None = None
 
-    def _position_map(self, x: np.ndarray) -> np.ndarray:
-        """(3 x dim): the end centre's part of the state."""
-        t = np.zeros((3, len(x)))
-        t[np.arange(3), self.p] = 1.0
+    @functools.cached_property
+    def _measured(self) -> np.ndarray:
+        """The state entries a measurement depends on: the end centre's (``p``, ``jitter``) and the axis's (``d``)."""
+        return np.concatenate([self.p, self.jitter if self.jitter is not None else np.arange(0), self.d])
+
+    @functools.cached_property
+    def _h(self) -> np.ndarray:
+        """The measurement Jacobian (6 x dim) without the tilts' block (read-only; the whole Jacobian when not ``tilt``)."""
+        h = np.zeros((6, self.dim))
+        h[np.arange(3), self.p] = 1.0
         if self.jitter is not None:
-            t[np.arange(3), self.jitter] = 1.0
-        return t
+            h[np.arange(3), self.jitter] = 1.0
+        if not self.tilt:
+            h[np.arange(3, 6), self.d] = 1.0
+        h.flags.writeable = False
+        return h
 
     def measure(self, x: np.ndarray, stage_um: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The predicted measurement (end centre, axis) of state ``x`` and its Jacobian H (6 x dim)."""
-        h = np.zeros((6, len(x)))
-        h[:3] = self._position_map(x)
-        center = h[:3] @ x + (stage_um if self.jitter is not None else 0.0)
+        if self.jitter is not None:
+            return np.concatenate([x[self.p] + x[self.jitter] + stage_um, x[self.d]]), self._h
         if self.tilt:
+            h = self._h.copy()
             h[3:, self.d] = axis_jacobian(x[self.d])
-            return np.concatenate([center, axis_from_tilt(x[self.d])]), h
-        h[np.arange(3, 6), self.d] = 1.0
-        return np.concatenate([center, x[self.d]]), h
+            return np.concatenate([x[self.p], axis_from_tilt(x[self.d])]), h
+        return x[self._measured], self._h
+
+    @functools.cached_property
+    def _measured_cov(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.ix_(self._measured, self._measured)
+
+    def project(self, h: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """``h p h^T`` (6 x 6) of a Jacobian from :meth:`measure` and a state covariance, over the measured entries only
+        (the IMM's ``h`` selects them: the block itself)."""
+        block = p[self._measured_cov]
+        if not self.tilt and self.jitter is None:
+            return block
+        hm = h[:, self._measured]
+        return hm @ block @ hm.T
 
     def pose(self, x: np.ndarray, p: np.ndarray, stage: tuple | None = None) -> tuple:
         """End centre, velocity, unit axis, axis rate and the 6x6 covariance of (end centre, axis) of a state.
 
         ``stage`` is the recorded (position, velocity) of the frame (``jitter`` layouts).
         """
-        _, t = self.measure(x, None if stage is None else stage[0])
-        center = t[:3] @ x + (stage[0] if self.jitter is not None else 0.0)
-        velocity = stage[1].copy() if self.jitter is not None else x[self.v].copy()
+        measured, t = self.measure(x, None if stage is None else stage[0])
+        center = measured[:3]
+        velocity = stage[1].copy() if self.jitter is not None else x[self.v]
         if self.tilt:
-            axis, rate = axis_from_tilt(x[self.d]), t[3:, self.d] @ x[self.dv]
+            axis, rate = measured[3:], t[3:, self.d] @ x[self.dv]
         else:
-            axis, rate = x[self.d] / np.linalg.norm(x[self.d]), x[self.dv].copy()
-        return center, velocity, axis, rate, t @ p @ t.T
+            axis, rate = x[self.d] / np.linalg.norm(x[self.d]), x[self.dv]
+        return center, velocity, axis, rate, self.project(t, p)
 
 
 #: (p, p', theta, theta'): b driven by the stage's commands
-_COMMAND_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(6, 8), np.arange(8, 10), tilt=True)
+_COMMAND_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(6, 8), np.arange(8, 10), 10, tilt=True)
 #: (offset, jitter, d, d'): b at the recorded stage position plus a constant offset and the position's error
-_STAGE_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(6, 9), np.arange(9, 12), jitter=np.arange(3, 6))
+_STAGE_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(6, 9), np.arange(9, 12), 12, jitter=np.arange(3, 6))
 #: (p, p', p'', d, d', d''): the IMM
-_IMM_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(9, 12), np.arange(12, 15))
+_IMM_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(9, 12), np.arange(12, 15), 18)
 
 
 class _KalmanFilter(KalmanFilter):
@@ -480,19 +502,21 @@ class Tracker:
         self._filter.predict()
         return np.zeros(self._dim)
 
-    def _nis(self, z: np.ndarray, r: np.ndarray) -> float:
-        """The measurement's squared Mahalanobis distance from the prediction: the smallest over the IMM's models."""
+    def _nis(self, z: np.ndarray, r: np.ndarray) -> tuple[float, tuple[np.ndarray, np.ndarray]]:
+        """The measurement's squared Mahalanobis distance from the prediction (the smallest over the IMM's models),
+        and the last filter's predicted measurement and Jacobian (the driven filter's linearisation, for :meth:`_update`)."""
         best = math.inf
         for kf in self._filters():
             hx, h = self.layout.measure(kf.x, self._stage[0])
             y = z - hx
-            best = min(best, float(y @ np.linalg.solve(h @ kf.P @ h.T + r, y)))
-        return best
+            best = min(best, float(y @ np.linalg.solve(self.layout.project(h, kf.P) + r, y)))
+        return best, (hx, h)
 
-    def _update(self, z: np.ndarray, r: np.ndarray) -> None:
-        """Update with an accepted measurement (the driven filter's tilts: linearised at the prediction)."""
+    def _update(self, z: np.ndarray, r: np.ndarray, linearised: tuple[np.ndarray, np.ndarray]) -> None:
+        """Update with an accepted measurement (the driven filter's tilts: linearised at the prediction, ``linearised``
+        from :meth:`_nis`)."""
         if self.driven:
-            hx, h = self.layout.measure(self._filter.x, self._stage[0])
+            hx, h = linearised
             # filterpy's linear update on the linearised measurement: z - h(x) + H x has innovation z - h(x)
             self._filter.update(z - hx + h @ self._filter.x, R=r, H=h)
             return
@@ -532,8 +556,9 @@ class Tracker:
             # the mixed prediction is what is fused: fused only where the step's measurement agrees with it (a model
             # the motion has left predicts confidently and wrongly; the forward estimate then stands alone)
             out[k] = prior if meas is None or _nis_of(self.layout, prior, *meas) <= self.config.gate else None
-            if meas is not None and back._nis(*meas) <= self.config.gate:
-                back._update(*meas)
+            nis, linearised = back._nis(*meas) if meas is not None else (math.inf, None)
+            if nis <= self.config.gate:
+                back._update(*meas, linearised)
             else:
                 back._coast_imm()
         return out
@@ -580,9 +605,9 @@ class Tracker:
         bu = self._predict(None if u is None else np.asarray(u, float))
         status, nis = "predicted", float("nan")
         if has:
-            nis = self._nis(z, r)
+            nis, linearised = self._nis(z, r)
             if nis <= self.config.gate:
-                self._update(z, r)
+                self._update(z, r, linearised)
                 status = "ok"
                 if self.layout.jitter is not None:
                     self._observe_spread(z, r)
@@ -639,7 +664,7 @@ def _nis_of(layout: _Layout, estimate: tuple[np.ndarray, np.ndarray], z: np.ndar
     """The squared Mahalanobis distance of the measurement (z, R) from an estimate (x, P)."""
     hx, h = layout.measure(estimate[0])
     y = z - hx
-    return float(y @ np.linalg.solve(h @ estimate[1] @ h.T + r, y))
+    return float(y @ np.linalg.solve(layout.project(h, estimate[1]) + r, y))
 
 
 def _fuse(forward: tuple[np.ndarray, np.ndarray], backward: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
