@@ -38,7 +38,10 @@ TRUTH_VIEWS_HEADER = [
     "limb_left_a", "limb_left_b", "limb_left_c", "limb_right_a", "limb_right_b", "limb_right_c",
     "sigma_px", "in_view", "end_in_view", "end_blocked_by", "blocked_by", "visible_fraction",
 ]  # fmt: skip
-_PNG_LEVEL = 3  # zlib level: about 2x faster than the default 6 for a few percent more bytes
+#: zlib level 1, run-length matching, every row filtered against the one above: lossless like any PNG, about 3x
+#: faster to write than level 3 with the default adaptive filters and 12-15 % smaller (docs/speed.md)
+_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+               cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]  # fmt: skip
 
 
 def _num(x) -> str:
@@ -107,7 +110,7 @@ def write_recording(scenario: Scenario, out_dir, *, force: bool = False, progres
 
     stage = scenario.trajectory.record_stage
     output = scenario.output
-    params = [cv2.IMWRITE_JPEG_QUALITY, output.jpeg_quality] if output.format == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, _PNG_LEVEL]
+    params = [cv2.IMWRITE_JPEG_QUALITY, output.jpeg_quality] if output.format == "jpeg" else _PNG_PARAMS
     times = run.frame_times_ns()
     digits = max(6, len(str(run.n_frames - 1)))
     with (

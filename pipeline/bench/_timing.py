@@ -6,7 +6,10 @@ import statistics
 import time
 from collections.abc import Callable
 
-__all__ = ["median_seconds", "print_table", "yardstick_ms"]
+__all__ = ["QUIET_CANNY_MS", "median_seconds", "print_table", "scaled_target", "yardstick_ms"]
+
+#: The yardstick on the quiet machine for which the targets' absolute figures are stated (ms).
+QUIET_CANNY_MS = 5.0
 
 
 def median_seconds(fn: Callable[[], object], *, repeat: int = 7, number: int = 1, warmup: int = 1) -> float:
@@ -36,6 +39,15 @@ def print_table(title: str, header: list[str], rows: list[list[object]]) -> None
         print("  " + "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(row, widths))))
         if k == 0:
             print("  " + "  ".join("-" * w for w in widths))
+
+
+def scaled_target(target: float, canny_ms: float, *, rate: bool) -> float:
+    """A target stated for a :data:`QUIET_CANNY_MS` yardstick, scaled to this run's ``canny_ms``.
+
+    A rate (``rate=True``: steps/s, pairs/s, MB/s) scales by ``QUIET_CANNY_MS / canny_ms``, a time by its inverse.
+    """
+    factor = QUIET_CANNY_MS / canny_ms
+    return target * factor if rate else target / factor
 
 
 def _cell(value: object) -> str:

@@ -1,16 +1,22 @@
-"""``microservo bench render``: one full frame pair against plain OpenCV blur + noise over both frames."""
+"""``microservo bench render``: one full frame pair against plain OpenCV blur + noise over both frames, and a
+recording written to disk against ``cv2.imencode`` of the same frames."""
 
 from __future__ import annotations
 
+import dataclasses
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from pipeline import SCENARIOS_DIR
+from pipeline.bench._timing import QUIET_CANNY_MS
 
 HELP = "renderer: one 2448x2048 frame pair (both cameras) vs cv2.GaussianBlur + cv2.randn over both full frames"
 
 TARGET_MS = 10.0  # the paper's 50 Hz loop leaves 20 ms per frame pair; rendering may take half
+TARGET_PAIRS_S = 10.0  # a recording at 10 pairs/s: a 20 s scenario at 50 Hz in under 2 minutes
 
 
 def add_arguments(parser) -> None:
@@ -21,6 +27,10 @@ def add_arguments(parser) -> None:
     )
     parser.add_argument("--frame", type=int, default=None, help="frame of each scenario to render (default: the middle one)")
     parser.add_argument("--repeat", type=int, default=30, help="timed repetitions of each measurement (default 30)")
+    parser.add_argument("--disk-frames", type=int, default=20,
+                        help="frame pairs of the to-disk rows (default 20; 0 skips them)")  # fmt: skip
+    parser.add_argument("--disk-scenario", action="append",
+                        help="scenario(s) of the to-disk rows (default: data/scenarios/paper-sim.toml and noisy-defocus.toml)")  # fmt: skip
 
 
 def _times(fn, repeat: int) -> np.ndarray:
@@ -36,11 +46,15 @@ def _times(fn, repeat: int) -> np.ndarray:
 def run(args) -> int:
     import cv2
 
-    from pipeline.bench._timing import print_table
+    from pipeline.bench._timing import print_table, scaled_target, yardstick_ms
     from synth_images import load_scenario, render_pair
 
     if args.repeat < 1:
         raise ValueError(f"--repeat: expected a count >= 1, got {args.repeat}")
+    if args.disk_frames < 0:
+        raise ValueError(f"--disk-frames: expected a count >= 0, got {args.disk_frames}")
+    canny_ms = yardstick_ms()
+    target_ms = scaled_target(TARGET_MS, canny_ms, rate=False)
     paths = args.scenario or [SCENARIOS_DIR / "clean.toml", SCENARIOS_DIR / "noisy-defocus.toml"]
     rows = []
     for path in paths:
@@ -62,16 +76,54 @@ def run(args) -> int:
 
         theirs = _times(peer, args.repeat)
         w, h = sc.run.image_size_px
-        rows.append(
-            [f"{sc.run.name} frame {k} ({w}x{h}, {scene.sensor.bit_depth}-bit)", np.min(ours), np.median(ours), np.median(theirs), np.median(ours) / np.median(theirs), f"<= {TARGET_MS:g} ms"]
-        )
+        rows.append([f"{sc.run.name} frame {k} ({w}x{h}, {scene.sensor.bit_depth}-bit)", np.min(ours), np.median(ours),
+                     np.median(theirs), np.median(ours) / np.median(theirs), f"<= {target_ms:.3g}",
+                     "met" if np.median(ours) <= target_ms else "NOT MET"])  # fmt: skip
     print(
         f"render_pair of both views (two threads) vs, over both full frames, cv2.GaussianBlur (sigma = sigma0) + cv2.randn "
         f"(float32); {args.repeat} runs each, ms. The machine's 2 cores may be shared: the minimum shows the unloaded cost."
     )
     print_table(
         "renderer: one frame pair",
-        ["scene", "ours min", "ours median", "peer median", "ratio", "target (ours)"],
+        ["scene", "ours min", "ours median", "peer median", "ratio", "target (scaled)", ""],
         rows,
     )
+    print(f"target: <= {TARGET_MS:g} ms at a {QUIET_CANNY_MS:g} ms Canny pair, scaled by this run's yardstick")
+    if args.disk_frames:
+        _to_disk(args, canny_ms)
+    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms")
     return 0
+
+
+def _to_disk(args, canny_ms: float) -> None:
+    """``write_recording`` of the first ``--disk-frames`` pairs (render, PNG, CSV rows) against ``cv2.imencode`` of
+    the same frames at OpenCV's PNG defaults, one after the other (pairs per second of wall time)."""
+    import cv2
+
+    from pipeline.bench._timing import print_table, scaled_target
+    from synth_images import load_scenario, render_pair, write_recording
+
+    target = scaled_target(TARGET_PAIRS_S, canny_ms, rate=True)
+    rows = []
+    for path in args.disk_scenario or [SCENARIOS_DIR / "paper-sim.toml", SCENARIOS_DIR / "noisy-defocus.toml"]:
+        sc = load_scenario(path)
+        n = min(args.disk_frames, sc.run.n_frames)
+        sc = dataclasses.replace(sc, run=dataclasses.replace(sc.run, duration_s=n / sc.run.frame_rate_hz))
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            write_recording(sc, Path(tmp) / "rec", progress=False)
+            ours_s = time.perf_counter() - t0
+            size_mb = sum(f.stat().st_size for f in Path(tmp).rglob("*.png")) / 1e6
+        frames = [render_pair(sc.scene(k)[0], sc.frame_rng(k, "noise")) for k in range(n)]
+        t0 = time.perf_counter()
+        peer_mb = sum(len(cv2.imencode(".png", img)[1]) for pair in frames for img in (pair.image_i, pair.image_j)) / 1e6
+        peer_s = time.perf_counter() - t0
+        ours, peer = n / ours_s, n / peer_s
+        rows.append([f"{sc.run.name}, {n} pairs", ours, size_mb / n, peer, peer_mb / n, ours / peer, f">= {target:.3g}",
+                     "met" if ours >= target else "NOT MET"])  # fmt: skip
+    print_table(
+        "to disk: microservo render (render + PNG + CSV, pairs/s) vs cv2.imencode('.png') of the same frames (encode only)",
+        ["scenario", "ours pairs/s", "MB/pair", "peer pairs/s", "peer MB/pair", "ratio", "target (scaled)", ""],
+        rows,
+    )
+    print(f"target: >= {TARGET_PAIRS_S:g} pairs/s at a {QUIET_CANNY_MS:g} ms Canny pair, scaled by this run's yardstick")

@@ -2,6 +2,7 @@
 
 import pytest
 
+from pipeline import SCENARIOS_DIR
 from pipeline.cli import main
 
 
@@ -49,3 +50,10 @@ def test_bench_accuracy_prints_the_three_filters_with_the_oracle(capsys):
     for row in ("images alone: accelerating, position", "commands known: steady, axis", "stage positions recorded: standing, position"):
         assert row in out
     assert "oracle" in out and "lag um" in out
+
+
+def test_bench_render_prints_the_pair_and_the_to_disk_rows_with_the_yardstick(capsys):
+    assert main(["bench", "render", "--repeat", "1", "--disk-frames", "1", "--disk-scenario", str(SCENARIOS_DIR / "clean.toml")]) == 0
+    out = capsys.readouterr().out
+    for text in ("renderer: one frame pair", "noisy-defocus frame", "to disk: microservo render", "clean, 1 pairs", "yardstick: cv2.Canny"):
+        assert text in out
