@@ -10,7 +10,8 @@ noise or constant images would mean nothing.
 
 Measured in the same run, on the same bytes:
 
-* ``RunWriter`` at zstd level 1 (the default) and level 3 (zstd's default);
+* ``RunWriter`` at zstd level 1 (the default), level 3 (zstd's default) and
+  uncompressed (level 0, as ``process`` writes a recording's PNG frames);
 * the foxglove-sdk writer alone at level 1 without the per-step flush (the
   cost of crash safety);
 * peers: a plain ``write`` of the raw bytes with a flush per step, and
@@ -34,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bench._timing import median_seconds, print_table
+from pipeline.bench._timing import QUIET_CANNY_MS, median_seconds, print_table, scaled_target, yardstick_ms
 
 HELP = "MCAP logging of two 2448x2048 mono8 images per step: MB/s and compression ratio"
 
@@ -132,12 +133,15 @@ def run(args) -> int:
     rows_spec = [
         ("RunWriter, zstd level 1 (default)", run_writer(1, "l1"), "l1"),
         ("RunWriter, zstd level 3", run_writer(3, "l3"), "l3"),
+        ("RunWriter, uncompressed (level 0)", run_writer(0, "l0"), "l0"),
         ("foxglove-sdk writer, level 1, no flush", sdk_no_flush, "sdk"),
         ("peer: raw write + flush per step", raw_write, None),
         ("peer: zstandard level 1, in memory", zstd_only, "zstd"),
     ]
     print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} "
           f"(file: {path}); other work may share the CPU")  # fmt: skip
+    canny_ms = yardstick_ms()
+    target = scaled_target(TARGET_MB_S, canny_ms, rate=True)
     rows, ours = [], None
     try:
         for name, fn, key in rows_spec:
@@ -146,12 +150,15 @@ def run(args) -> int:
             rate = raw_bytes / seconds / 1e6
             ours = ours or rate
             ratio = raw_bytes / sizes[key] if key else 1.0
-            rows.append([name, rate, ratio, rate / TARGET_MB_S, f"{time.perf_counter() - t0:.0f} s"])
+            rows.append([name, rate, ratio, rate / target, "met" if rate >= target else "NOT MET", f"{time.perf_counter() - t0:.0f} s"])
     finally:
         path.unlink(missing_ok=True)
-    print_table(f"MCAP logging, target >= {TARGET_MB_S:.0f} MB/s (two cameras at 50 Hz)",
-                ["writer", "MB/s", "ratio", "x target", "bench time"], rows)  # fmt: skip
-    print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / rows[3][1]:.2f} x raw write, {ours / rows[4][1]:.2f} x in-memory zstd")
+    print_table(f"MCAP logging, target >= {TARGET_MB_S:.0f} MB/s (two cameras at 50 Hz) at a {QUIET_CANNY_MS:g} ms Canny pair: "
+                f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", "", "bench time"], rows)  # fmt: skip
+    peers = {name: rate for name, rate, *_ in rows}
+    print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
+          f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd")
+    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms")
     _flush_cost(args, path)
     return 0
 

@@ -10,6 +10,9 @@ from pipeline import SCENARIOS_DIR
 
 HELP = "servo loop speed: geometry-only steps/s and the full rendered loop's rate against the paper's 50 Hz"
 
+#: Geometry-only steps per second at a QUIET_CANNY_MS yardstick (the rendered loop's target: the scenario's frame rate).
+TARGET_GEOMETRY_STEPS_S = 2000.0
+
 _DEFAULT = [str(SCENARIOS_DIR / "paper-sim.toml"), str(SCENARIOS_DIR / "paper-experiment.toml")]
 
 
@@ -20,12 +23,13 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from pipeline.bench._timing import print_table
+    from pipeline.bench._timing import QUIET_CANNY_MS, print_table, scaled_target, yardstick_ms
     from pipeline.servo import load_servo_scenario, run_servo
 
     for name in ("geometry_steps", "rendered_steps"):
         if getattr(args, name) < 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected a count >= 0, got {getattr(args, name)}")
+    canny_ms = yardstick_ms()
     rows = []
     breakdown = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -39,15 +43,17 @@ def run(args) -> int:
                 summary = run_servo(sc, Path(tmp) / "bench.mcap", render=render if rendered else None, overwrite=True,
                                     progress=True, timings=times)  # fmt: skip
                 rate = summary.steps / summary.wall_s
-                target = 2000.0 if not rendered else 1.0 / scenario.dt_s
+                target = TARGET_GEOMETRY_STEPS_S if not rendered else 1.0 / scenario.dt_s
+                scaled = scaled_target(target, canny_ms, rate=True)
                 name = f"{Path(path).stem}, {label}"
-                rows.append([name, summary.steps, rate, target, rate / target, ">= 1.0"])
+                rows.append([name, summary.steps, rate, target, scaled, rate / scaled, "met" if rate >= scaled else "NOT MET"])
                 breakdown[name] = {k: v / summary.steps * 1e6 for k, v in times.items()}
     print_table(
         "servo loop: steps per second with every stage logged (peer: the target rate; rendered: the paper's 50 Hz)",
-        ["loop", "steps", "steps/s", "target", "ratio", "target ratio"],
+        ["loop", "steps", "steps/s", f"target at {QUIET_CANNY_MS:g} ms", "target scaled", "ratio", ""],
         rows,
     )
+    print(f"target scaled: the target times {QUIET_CANNY_MS:g} ms / this run's yardstick")
     for label, parts in breakdown.items():
         print_table(
             f"{label}: mean time per step",
@@ -56,4 +62,5 @@ def run(args) -> int:
              for k, v in sorted(parts.items(), key=lambda kv: -kv[1])],
         )
     print("images are logged every `image_every` steps of the scenario (25: 2 Hz), every other output at every step")
+    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms")
     return 0
