@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline import SCENARIOS_DIR
-from pipeline.bench._timing import QUIET_CANNY_MS
+from pipeline.bench._timing import QUIET_CANNY_MS, print_table, scaled_target, yardstick_ms
 
 HELP = "renderer: one 2448x2048 frame pair (both cameras) vs cv2.GaussianBlur + cv2.randn over both full frames"
 
@@ -46,7 +46,6 @@ def _times(fn, repeat: int) -> np.ndarray:
 def run(args) -> int:
     import cv2
 
-    from pipeline.bench._timing import print_table, scaled_target, yardstick_ms
     from synth_images import load_scenario, render_pair
 
     if args.repeat < 1:
@@ -100,7 +99,6 @@ def _to_disk(args, canny_ms: float) -> None:
     the same frames at OpenCV's PNG defaults, one after the other (pairs per second of wall time)."""
     import cv2
 
-    from pipeline.bench._timing import print_table, scaled_target
     from synth_images import load_scenario, render_pair, write_recording
 
     target = scaled_target(TARGET_PAIRS_S, canny_ms, rate=True)
