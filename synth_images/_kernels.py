@@ -127,7 +127,7 @@ def psi_tables() -> np.ndarray:
     return np.stack([0.5 * (t * t + 1) * cdf + 0.5 * t * phi, t * cdf + phi, cdf])
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _hermite(tab, row, drow, t):
     """Cubic Hermite interpolation of tab[row] with derivative tab[drow] at t (|t| < T_MAX)."""
     x = (t + _T_MAX) * (1.0 / _T_STEP)
@@ -141,7 +141,7 @@ def _hermite(tab, row, drow, t):
     return g * g * ((1.0 + 2.0 * f) * y0 + f * m0) + f * f * ((3.0 - 2.0 * f) * y1 - g * m1)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _psi2(x, sigma, inv_sigma, tab):
     """Second antiderivative of the blurred step, Psi(x)."""
     if sigma <= 0.0:
@@ -154,7 +154,7 @@ def _psi2(x, sigma, inv_sigma, tab):
     return sigma * sigma * _hermite(tab, 0, 1, t)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _psi1(x, sigma, inv_sigma, tab):
     """First antiderivative of the blurred step, Psi'(x)."""
     if sigma <= 0.0:
@@ -167,7 +167,7 @@ def _psi1(x, sigma, inv_sigma, tab):
     return sigma * _hermite(tab, 1, 2, t)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _edge_coverage(d, w1, w2, sigma, tab):
     """Coverage of a pixel at signed distance d (px, > 0 outside) from a straight edge.
 
@@ -194,14 +194,14 @@ def _edge_coverage(d, w1, w2, sigma, tab):
     return c
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _widths(nx, ny):
     ax = abs(nx)
     ay = abs(ny)
     return (ax, ay) if ax > ay else (ay, ax)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _turn(c, s, step):
     """Rotate the unit vector (c, s) by a small angle (|step| <= pi/16: Taylor series to step^7)."""
     d2 = step * step
@@ -290,7 +290,7 @@ def _arc_refine(p1, p2, a, b, c, s, on_arc_t1, on_arc_t2, sign):
     return 0.0, c, s, False
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _segment_distance(x, y, qx, qy, tx, ty, length):
     """Distance from (x, y) to the segment q + s t, s in [0, length]; whether the foot is interior; offset."""
     s = (x - qx) * tx + (y - qy) * ty
@@ -306,7 +306,7 @@ def _segment_distance(x, y, qx, qy, tx, ty, length):
     return math.sqrt(ex * ex + ey * ey), interior, ex, ey
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _axis_frame(sh, x, y):
     """Unit axis t, its normal n and the coordinates (lam along t, mu along n) of (x, y) from the end point."""
     tx = sh[TX]
@@ -316,7 +316,7 @@ def _axis_frame(sh, x, y):
     return tx, ty, -ty, tx, px, py, px * tx + py * ty, py * tx - px * ty
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _sigma_at(sh, lam):
     """Blur (px) at axis position lam, clamped to the body: hypot(SIG0, KDEF (DEP0 + DDEP s))."""
     sa = lam if lam > 0.0 else 0.0
