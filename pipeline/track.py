@@ -219,7 +219,7 @@ class _Layout:
     With ``jitter`` the state holds b's offset from the recorded stage
     position in ``p`` and the recorded position's error of this frame in
     ``jitter``; the end centre is the stage position plus both, its velocity
-    the stage's (``v`` is empty).
+    the stage's (``v`` is empty).  ``dim`` is the state's length.
     """
 
     p: np.ndarray
