@@ -2,7 +2,8 @@
 
 Used by ``test_track.py``'s refactor-equivalence check: ``data/track_reference.npz``
 holds these outputs as computed by ``pipeline/track.py`` before its speed-up
-(commit ccf190b); ``python tests/pipeline/track_sequence.py`` rewrites it.
+(commit ccf190b); ``python tests/pipeline/track_sequence.py`` rewrites it, which only a deliberate change of
+the trackers' results may do.
 """
 
 from pathlib import Path
