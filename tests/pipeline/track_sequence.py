@@ -57,15 +57,15 @@ def run(driven: str) -> dict[str, np.ndarray]:
     """Every step's filtered and smoothed (end centre, velocity, axis, axis rate, cov) of a and b, and their statuses."""
     track = TrackStage(keep_history=True, driven=driven, stage_lag_s=0.05)
     filtered = []
+    previous: dict = {}
     for k, (objects, commanded, recorded) in enumerate(_sequence(np.random.default_rng(14))):
         t_ns = k * 20_000_000
         messages = {"/pose/raw": PosesMessage(t_ns, k, objects)}
         if driven == "stage_position":
             messages["/stage"] = StageMessage(t_ns, k, "recorded", recorded, recorded)
-        step = Step(k, t_ns, messages)
-        filtered.append(track(step))
-        if driven == "command":
-            track.observe(step.with_message("/stage", StageMessage(t_ns, k, "ok", commanded, commanded)))
+        filtered.append(track(Step(k, t_ns, messages, previous)))
+        # the command the plant accepted at this step reaches the track as the next step's previous /stage
+        previous = {"/stage": StageMessage(t_ns, k, "ok", commanded, commanded)} if driven == "command" else {}
     return {**_table("filtered", filtered), **_table("smoothed", track.smoothed())}
 
 
