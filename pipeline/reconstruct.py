@@ -92,6 +92,10 @@ class ReconstructParams:
         Without one (``{}``, the default) the stage writes nothing.
     floor_end_px, floor_phi_rad : float
         Added in quadrature to each end point's and angle's standard deviation (px, rad).
+        0.006 px is the end points' scatter on rendered frames that ``bench accuracy``
+        measures: with it the end centre's mean NIS is 2.3-2.5 (3 expected; 0.7-0.84
+        with 0.01 px, a covariance 3.5-4 times too large, which made the images-alone
+        filter lag an accelerating part).
     max_residual_px : float
         Largest residual of the four image equations for consistent views
         (px; above it the status is ``views_disagree``).
@@ -100,7 +104,7 @@ class ReconstructParams:
     """
 
     calibration: dict = field(default_factory=dict)
-    floor_end_px: float = 0.01
+    floor_end_px: float = 0.006
     floor_phi_rad: float = 1e-5
     max_residual_px: float = 1.0
     diameter_a_um: float = 0.0

@@ -145,7 +145,7 @@ class TrackConfig:
     """
 
     dt_s: float = 0.02
-    accel_um_s2: float = 5.0
+    accel_um_s2: float = 1.0
     axis_accel_per_s2: float = 5e-4
     jerk_um_s3: float = 3000.0
     axis_jerk_per_s3: float = 0.3

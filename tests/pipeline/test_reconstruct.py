@@ -128,3 +128,45 @@ def test_an_axis_line_along_the_end_views_unresolved_direction_is_a_status_not_a
                                 axis_point_px=tuple(cam_j.origin_px), axis_offset_std_px=0.01)  # fmt: skip
     pose = reconstruct_object(ideal, seen, horizontal)
     assert pose.status == "end_undetermined" and pose.end_center_um is None
+
+
+def test_the_pose_covariance_is_the_scatter_of_rendered_frames():
+    """The end centre's covariance against its real error on rendered frames: mean NIS near 3 (chi-squared, 3 dof).
+
+    The tracker weighs each frame by this covariance, so one too large makes the
+    filter lag a moving part (and one too small makes it jitter).  Each frame a
+    fresh scene (a seeded rig, blur, noise, tilt and place) with both parts,
+    the gripper and the platform, rendered three times with new noise; the
+    second and third frames are measured as the loop measures them (extract
+    predicting from the track).
+    """
+    from synth_images import Gripper, Optics, Part, Platform, Scene, Sensor, render_pair
+
+    from pipeline.loop import build_stages
+    from pipeline.loop import run as run_loop
+
+    rng = np.random.default_rng(5)
+    nis = []
+    for k in range(16):
+        cal = rig_calibration(1.0, errors=RigErrors(rotation_deg=0.3, skew=0.002, aspect=0.002, cross_coupling=0.003), seed=k)
+        optics = Optics(sigma0_px=float(rng.uniform(1.0, 2.0)), defocus_px_per_um=0.0, background=0.8, vignetting=0.9)
+        sensor = Sensor(bit_depth=8, full_well_e=20000.0, read_noise_e=float(rng.uniform(80.0, 160.0)), black_level=0.02)
+        a = Part(np.array([rng.uniform(-300, 300), rng.uniform(-300, 300), -600.0]), -unit(rng.uniform(0, 15), rng.uniform(0, 360)), D_UM, 2700.0)
+        b = Part(np.array([rng.uniform(-400, 400), rng.uniform(-400, 400), rng.uniform(300, 600)]), unit(rng.uniform(0, 15), rng.uniform(0, 360)),
+                 D_UM, 8000.0)  # fmt: skip
+        scene = Scene(cal, a, b, optics, sensor, Gripper(2600.0, 700.0, 6000.0, float(rng.uniform(0, 180))), Platform())
+        known = {"calibration": calibration_to_dict(cal), "diameter_a_um": D_UM, "diameter_b_um": D_UM}
+        stages = build_stages(effective_config({"extract": known, "reconstruct": known}), stop="track")
+        out = []
+        frames = ((m, render_pair(scene, np.random.default_rng([5, k, m]))) for m in range(3))
+        run_loop((Step(m, m * 20_000_000, {"/cam_i/image": p.image_i, "/cam_j/image": p.image_j}) for m, p in frames), stages,
+                 lambda step: out.append(step.messages["/pose/raw"]))  # fmt: skip
+        for poses in out[1:]:
+            for name, part in (("a", a), ("b", b)):
+                pose = poses.objects[name]
+                assert pose.status == "ok", (k, name, pose.status)
+                e = np.subtract(pose.end_center_um, part.end_center_um)
+                nis.append(float(e @ np.linalg.solve(np.reshape(pose.cov, (6, 6))[:3, :3], e)))
+    # 64 draws of chi-squared(3) (16 scenes: each with its own bias): their mean is 3 +- 0.3 or so; the covariance
+    # within -30 % / +50 % of the scatter gives 2.1..4.5
+    assert 2.1 < np.mean(nis) < 4.5, np.mean(nis)
