@@ -63,6 +63,7 @@ __all__ = [
     "across_scale",
     "axis_from_angles",
     "diameter_from_views",
+    "end_from_point_and_line",
     "reconstruct_object",
     "calibration_param",
     "ReconstructStage",
@@ -233,27 +234,54 @@ def _cov2(f: ObjectFeatures) -> np.ndarray:
 
 
 def _one_end(calibration, views: dict[str, ObjectFeatures], end_cam: str, floor: np.ndarray):
-    """End centre and its covariance from one view's end point and the other view's axis line (weighted normal
-    equations); None when they do not fix it."""
-    a = np.zeros((3, 3))
-    b = np.zeros(3)
-    for cam, f in views.items():
-        camera = calibration.cameras[cam]
-        jac = camera.jacobian_px_per_um
-        if cam == end_cam:
-            cov2 = _cov2(f) + floor
-            if not np.linalg.cond(cov2) < _MAX_COND:
-                return None
-            info = np.linalg.inv(cov2)
-            rhs = np.asarray(f.end_point_px) - camera.origin_px
-            a += jac.T @ info @ jac
-            b += jac.T @ info @ rhs
-        else:
-            n = np.array([math.cos(f.phi_rad), math.sin(f.phi_rad)])  # left normal of (sin phi, -cos phi)
-            var = (f.axis_offset_std_px or 0.0) ** 2 + floor[0, 0]
-            g = n @ jac
-            a += np.outer(g, g) / var
-            b += g * float(n @ (np.asarray(f.axis_point_px) - camera.origin_px)) / var
+    """End centre and its covariance from one view's end point and the other view's axis line; None when they do not fix it."""
+    f = views[end_cam]
+    line_cam = next(cam for cam in views if cam != end_cam)
+    g = views[line_cam]
+    var = (g.axis_offset_std_px or 0.0) ** 2 + floor[0, 0]
+    return end_from_point_and_line(calibration, end_cam, f.end_point_px, _cov2(f) + floor, _direction(g.phi_rad), g.axis_point_px, var)
+
+
+def end_from_point_and_line(calibration, end_cam: str, end_px, end_cov_px2, line_t, line_point_px, line_var_px2: float):
+    r"""A 3-D point from its image in one view and a line through its image in the other (weighted normal equations).
+
+    The end view gives two equations :math:`J_e p = q_e - o_e` (information
+    :math:`C_e^{-1}`), the other view one, :math:`n^T (J_l p + o_l - a) = 0`
+    with :math:`n` the line's normal and :math:`a` a point of it (variance
+    :math:`\sigma^2`); :math:`p = A^{-1} b` with
+    :math:`A = J_e^T C_e^{-1} J_e + J_l^T n n^T J_l / \sigma^2`, whose inverse is its covariance.
+
+    Parameters
+    ----------
+    calibration : calibration.Calibration
+    end_cam : str
+        The camera ("i" or "j") of the point; the line is in the other one.
+    end_px : array_like, shape (2,)
+    end_cov_px2 : array_like, shape (2, 2)
+        The point's covariance (px²).
+    line_t : array_like, shape (2,)
+        The line's unit direction in the other view.
+    line_point_px : array_like, shape (2,)
+    line_var_px2 : float
+        The variance of the line's position across it (px²).
+
+    Returns
+    -------
+    (ndarray (3,), ndarray (3, 3)) or None
+        The point (µm) and its covariance (µm²); None when the two views do
+        not fix it (the line runs along the end view's unresolved direction).
+    """
+    line_cam = next(cam for cam in _CAMERAS if cam != end_cam)
+    if not np.linalg.cond(end_cov_px2) < _MAX_COND:
+        return None
+    cam_e, cam_l = calibration.cameras[end_cam], calibration.cameras[line_cam]
+    info = np.linalg.inv(end_cov_px2)
+    a = cam_e.jacobian_px_per_um.T @ info @ cam_e.jacobian_px_per_um
+    b = cam_e.jacobian_px_per_um.T @ info @ (np.asarray(end_px, dtype=np.float64) - cam_e.origin_px)
+    n = np.array([-line_t[1], line_t[0]], dtype=np.float64)  # left normal of the line
+    g = n @ cam_l.jacobian_px_per_um
+    a += np.outer(g, g) / line_var_px2
+    b += g * float(n @ (np.asarray(line_point_px, dtype=np.float64) - cam_l.origin_px)) / line_var_px2
     if not np.linalg.cond(a) < _MAX_COND:
         return None
     cov = np.linalg.inv(a)

@@ -5,7 +5,9 @@ composes them per view, :class:`ExtractStage` per step):
 
 * :func:`detect_view` — first detection over a reduced full frame (dark
   silhouettes on the back-lit field, straight edges paired into bodies, the
-  rig's up and down telling a from b);
+  rig's up and down telling a from b); :func:`pair_views` (with
+  :func:`detect_views`) places an object found in one view in the other
+  from that view's dark bands, where touching parts line up into one;
 * :func:`measure_limbs` — sub-pixel edge points along scan lines across the
   predicted limbs (the area estimate, exact for blurred straight edges; no
   pixel locking), robust line fits, the axis as their mid-line, its angle
@@ -31,7 +33,7 @@ from pipeline._numba_cache import drop_stale_cache
 
 drop_stale_cache(Path(__file__).parent)
 
-from pipeline.extract._detect import DetectParams, detect_view  # noqa: E402  (after the cache check)
+from pipeline.extract._find import Band, DetectParams, ViewFinds, detect_view, find_view, pair_views  # noqa: E402  (after the cache check)
 from pipeline.extract._fit import LineFit, LocationFit, fit_line, fit_location  # noqa: E402
 from pipeline.extract._geometry import (  # noqa: E402
     CapCurve,
@@ -55,6 +57,7 @@ from pipeline.extract._view import (  # noqa: E402
     STATUSES,
     ExtractParams,
     ViewMeasurement,
+    detect_views,
     extract_view,
     finish_view,
     image_status,
@@ -81,6 +84,11 @@ __all__ = [
     "image_status",
     "unavailable_features",
     "detect_view",
+    "find_view",
+    "pair_views",
+    "detect_views",
+    "Band",
+    "ViewFinds",
     "measure_limbs",
     "measure_cap",
     "window_for_blur",

@@ -6,7 +6,8 @@ Per step (:class:`ExtractStage`):
    two reconstructions (constant velocity of the end centre and the axis, to
    the step's time, at most two of their intervals ahead).  Without one (the first frames, or after
    ``lost_after_frames`` frames in a row without a pose) the object is found
-   by a first detection over the full frame.
+   by a first detection over both full frames (:func:`pipeline.extract.detect_views`:
+   an object found in one view is placed in the other, where touching parts may line up into one dark band).
 2. **Limbs** in both views near the predicted (or detected) outlines
    (:func:`pipeline.extract.measure_view`); another object's predicted
    silhouette is avoided, which assigns edges when the two overlap in a view.
@@ -35,12 +36,12 @@ from collections import deque
 import numpy as np
 
 from calibration import reconstruct_direction, reconstruct_point
-from pipeline.extract._detect import DetectParams
+from pipeline.extract._find import DetectParams
 from pipeline.extract._geometry import cap_matrix
 from pipeline.extract._measure import MeasureParams
 from pipeline.collision import Cylinder
 from pipeline.log._images import pixels_of
-from pipeline.extract._view import ExtractParams, ViewMeasurement, finish_view, measure_view, unavailable_features
+from pipeline.extract._view import ExtractParams, ViewMeasurement, detect_views, finish_view, measure_view, unavailable_features
 from pipeline.messages import OBJECTS, FeaturesMessage
 from pipeline.reconstruct import MEASURED, calibration_param, diameter_from_views, reconstruct_object
 
@@ -148,11 +149,12 @@ class ExtractStage:
         cal = self.calibration
         priors = {name: self.prior(name, step.t_ns) for name in OBJECTS}
         images = {cam: pixels_of(step.messages.get(f"/cam_{cam}/image")) for cam in _CAMERAS}
+        found = detect_views(images, cal, diameters_um=self._known, params=self.params) if None in priors.values() else {}
         measured: dict[str, dict[str, ViewMeasurement] | None] = dict.fromkeys(_CAMERAS)
         for cam, image in images.items():
             if image is not None:
                 measured[cam] = measure_view(image, cal.cameras[cam], priors, diameters_um=self._known, params=self.params,
-                                             blur_px=self._blur[cam])  # fmt: skip
+                                             blur_px=self._blur[cam], found=found.get(cam))  # fmt: skip
         caps: dict[str, dict] = {cam: {} for cam in _CAMERAS}
         limbs_3d: dict[str, tuple] = {}  # this frame's (axis, diameter) of each object from both views' limbs
         for name in OBJECTS:

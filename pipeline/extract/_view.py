@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.collision import Cylinder
-from pipeline.extract._detect import DetectParams, detect_view
+from pipeline.extract._find import DetectParams, detect_view, find_view, pair_views
 from pipeline.extract._geometry import ViewOutline, cap_matrix, flat_outline, view_outline
 from pipeline.extract._measure import (
     Cap,
@@ -38,6 +38,7 @@ __all__ = [
     "ExtractParams",
     "ViewMeasurement",
     "image_status",
+    "detect_views",
     "measure_view",
     "finish_view",
     "extract_view",
@@ -165,6 +166,7 @@ def measure_view(
     diameters_um: Mapping[str, float | None] | None = None,
     params: ExtractParams = ExtractParams(),
     blur_px: Mapping[str, float] | None = None,
+    found: Mapping[str, ViewOutline | None] | None = None,
 ) -> dict[str, ViewMeasurement]:
     """The limbs of a and b in one view.
 
@@ -181,6 +183,10 @@ def measure_view(
     params : ExtractParams
     blur_px : mapping, optional
         Edge blur of each object measured before (sets the area window).
+    found : mapping, optional
+        This view's first detection over both views (:func:`detect_views`),
+        used for the objects without a prior; without it the view's own
+        (:func:`pipeline.extract.detect_view`) is run.
     """
     priors = priors or {}
     diameters_um = diameters_um or {}
@@ -191,17 +197,17 @@ def measure_view(
     guesses: dict[str, ViewOutline | None] = {}
     statuses: dict[str, str] = {}
     detected = {name: priors.get(name) is None for name in OBJECTS}
-    found = None
     if any(detected.values()):
         status = image_status(image, camera, params)
         if status != "ok":
             return {name: ViewMeasurement(status) for name in OBJECTS}
-        found = detect_view(image, camera, {k: diameters_um.get(k) for k in OBJECTS}, params.detect)
+        if found is None:
+            found = detect_view(image, camera, {k: diameters_um.get(k) for k in OBJECTS}, params.detect)
     for name in OBJECTS:
         prior = priors.get(name)
         if prior is None:
-            guesses[name] = found[name]
-            statuses[name] = "ok" if found[name] is not None else "not_found"
+            guesses[name] = found.get(name)
+            statuses[name] = "ok" if guesses[name] is not None else "not_found"
             continue
         outline = view_outline(camera, prior.end_center_um, prior.axis, prior.diameter_um)
         if outline is None:
@@ -226,7 +232,7 @@ def measure_view(
             if m.status == "no_edges":  # lost near the prediction: re-acquire by a first detection
                 if found is None:
                     found = detect_view(image, camera, {k: diameters_um.get(k) for k in OBJECTS}, params.detect)
-                if found[name] is not None:
+                if found.get(name) is not None:
                     retry = _detected(image, found[name], others, params, window, noise)
                     m = retry if retry.limbs is not None else m
         out[name] = m
@@ -235,6 +241,35 @@ def measure_view(
         if status != "ok":
             return {name: ViewMeasurement(status) for name in OBJECTS}
     return out
+
+
+def detect_views(images: Mapping, calibration, *, diameters_um: Mapping[str, float | None] | None = None,
+                 params: ExtractParams = ExtractParams()) -> dict[str, dict[str, ViewOutline | None]]:  # fmt: skip
+    """The first detection of a and b over both views (:func:`pipeline.extract.pair_views`).
+
+    Parameters
+    ----------
+    images : mapping
+        Camera name ("i", "j") -> image (ndarray (H, W)) or None; an image
+        that cannot be used (:func:`image_status`) gives no finds.
+    calibration : calibration.Calibration
+    diameters_um : mapping, optional
+        Known diameters.
+    params : ExtractParams
+
+    Returns
+    -------
+    dict
+        Camera name -> ``{"a": ViewOutline or None, "b": ...}``, for :func:`measure_view`'s ``found``
+        (empty for an unusable image).
+    """
+    known = {k: (diameters_um or {}).get(k) for k in OBJECTS}
+    finds = {}
+    for cam, image in images.items():
+        camera = calibration.cameras[cam]
+        usable = image is not None and image_status(image, camera, params) == "ok"
+        finds[cam] = find_view(image, camera, known, params.detect) if usable else None
+    return pair_views(calibration, finds, known, params.detect)
 
 
 def _measure_one(image, guess: ViewOutline, others: list, params: ExtractParams, window: int, radius: float, detected: bool,

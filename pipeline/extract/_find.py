@@ -45,9 +45,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.extract._geometry import ViewOutline, flat_outline
+from calibration import reconstruct_direction
+from pipeline.extract._geometry import ViewOutline, cap_matrix, flat_outline
+from pipeline.reconstruct import across_scale, end_from_point_and_line
 
-__all__ = ["DetectParams", "Segment", "detect_view", "image_levels"]
+__all__ = ["Band", "DetectParams", "Segment", "ViewFinds", "detect_view", "find_view", "image_levels", "pair_views"]
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,46 @@ def _tip(mask: np.ndarray, body: _Body, t: np.ndarray, reach: float) -> float | 
     return None
 
 
+@dataclass(frozen=True)
+class Band:
+    """A dark band between two facing straight edges (full-resolution px): a candidate body, its ends not needed.
+
+    Attributes
+    ----------
+    point_px : ndarray, shape (2,)
+        A point of its mid-line.
+    direction : ndarray, shape (2,)
+        Unit, either sense.
+    half_width_px : float
+    lam0_px, lam1_px : float
+        The extent of its edges along ``direction`` from ``point_px``.
+    """
+
+    point_px: np.ndarray
+    direction: np.ndarray
+    half_width_px: float
+    lam0_px: float
+    lam1_px: float
+
+
+@dataclass(frozen=True, eq=False)
+class ViewFinds:
+    """A first detection in one view: the objects found (their tips seen) and every dark band.
+
+    Attributes
+    ----------
+    outlines : dict
+        ``{"a": ViewOutline or None, "b": ...}``, as :func:`detect_view`.
+    bands : tuple of Band
+        All candidate bodies, whether or not an end of theirs shows (in a view
+        where a and b line up, their silhouettes merge into one band whose
+        ends are out of the image).
+    """
+
+    outlines: dict
+    bands: tuple
+
+
 def detect_view(image: np.ndarray, camera, diameters_um: dict, params: DetectParams) -> dict[str, ViewOutline | None]:
     """Coarse outlines of a and b in one full frame (see the module docstring).
 
@@ -196,6 +238,11 @@ def detect_view(image: np.ndarray, camera, diameters_um: dict, params: DetectPar
     dict
         ``{"a": ViewOutline or None, "b": ...}``, full-resolution px.
     """
+    return find_view(image, camera, diameters_um, params).outlines
+
+
+def find_view(image: np.ndarray, camera, diameters_um: dict, params: DetectParams) -> ViewFinds:
+    """:func:`detect_view`'s outlines and every dark band of the frame (:class:`ViewFinds`)."""
     h, w = image.shape
     f = max(1, min(params.max_scale, min(w, h) // 512))
     small = cv2.resize(image, (w // f, h // f), interpolation=cv2.INTER_AREA) if f > 1 else image
@@ -242,4 +289,85 @@ def detect_view(image: np.ndarray, camera, diameters_um: dict, params: DetectPar
         end_small = body.point + tip * t
         end = end_small * f + 0.5 * (f - 1)
         found[name] = flat_outline(end, t, 0.5 * body.width * f)
-    return found
+    bands = tuple(Band(b.point * f + 0.5 * (f - 1), b.direction, 0.5 * b.width * f, b.lam0 * f, b.lam1 * f) for b in bodies)
+    return ViewFinds(found, bands)
+
+
+def pair_views(calibration, finds: dict, diameters_um: dict, params: DetectParams) -> dict[str, dict[str, ViewOutline | None]]:
+    r"""The first detection over both views: an object found in one view is placed in the other from its bands.
+
+    Where a and b touch they may line up in one view (the two silhouettes
+    merge into one dark band, their ends hidden in it or out of the image):
+    that view's :func:`detect_view` finds neither.  For an object found in
+    view ``s`` (its tip :math:`q_s`, direction :math:`t_s`) and not in view
+    ``o``, each band of ``o`` is a candidate axis line, with its direction
+    :math:`t_o` oriented by the rig's up and down as in :func:`detect_view`:
+
+    * the 3-D axis :math:`d` from :math:`t_s, t_o`
+      (:func:`calibration.reconstruct_direction`);
+    * the diameter :math:`D`: the known one, else view ``s``'s width over
+      :func:`pipeline.reconstruct.across_scale`; the band's half-width must
+      be :math:`\tfrac{D}{2}` ``across_scale`` of view ``o`` within
+      ``width_tolerance``, and ``d`` within ``max_tilt_deg`` of the vertical;
+    * the end centre from :math:`q_s` moved in by the cap's depth
+      :math:`\sqrt{t_s^T M_s t_s}` (:func:`pipeline.extract.cap_matrix`) and
+      the band's mid-line (:func:`pipeline.reconstruct.end_from_point_and_line`);
+      its image in ``o`` must lie within the band's edges (hidden in the
+      band, which is why ``o`` found no tip).
+
+    The band whose width fits best wins; the object's outline in ``o`` is a
+    detection's (a flat cap, its tip the cap's depth before the end centre's
+    image), so that it is measured as one.
+
+    Parameters
+    ----------
+    calibration : calibration.Calibration
+    finds : dict
+        Camera name ("i", "j") -> :class:`ViewFinds` of that view, or None (no usable image).
+    diameters_um : dict
+        ``{"a": D or None, "b": D or None}``, the known diameters.
+    params : DetectParams
+
+    Returns
+    -------
+    dict
+        Camera name -> ``{"a": ViewOutline or None, "b": ...}`` (empty for a view without finds).
+    """
+    out = {cam: dict(f.outlines) if f is not None else {} for cam, f in finds.items()}
+    if any(f is None for f in finds.values()):
+        return out
+    cos_tilt = math.cos(math.radians(params.max_tilt_deg))
+    for seen, blind in (("i", "j"), ("j", "i")):
+        cam_s, cam_o = calibration.cameras[seen], calibration.cameras[blind]
+        up = cam_o.jacobian_px_per_um @ np.array([0.0, 0.0, 1.0])
+        up /= np.linalg.norm(up)
+        for name, guess in finds[seen].outlines.items():
+            if guess is None or finds[blind].outlines.get(name) is not None:
+                continue
+            best, best_err = None, None
+            for band in finds[blind].bands:
+                t_o = band.direction if (band.direction @ up > 0) == (name == "b") else -band.direction
+                try:
+                    axis = reconstruct_direction(calibration, *((guess.t, t_o) if seen == "i" else (t_o, guess.t)))
+                except ValueError:
+                    continue
+                if abs(axis[2]) < cos_tilt:
+                    continue
+                diameter = diameters_um.get(name) or 2.0 * guess.half_width_px / across_scale(cam_s, axis, guess.t)
+                half_width = 0.5 * diameter * across_scale(cam_o, axis, t_o)
+                err = abs(band.half_width_px - half_width) / half_width
+                if err > params.width_tolerance or (best_err is not None and err >= best_err):
+                    continue
+                m_s, m_o = cap_matrix(cam_s, axis, diameter), cap_matrix(cam_o, axis, diameter)
+                end_s = guess.end_px + math.sqrt(max(float(guess.t @ m_s @ guess.t), 0.0)) * guess.t
+                solved = end_from_point_and_line(calibration, seen, end_s, np.eye(2), t_o, band.point_px, 1.0)
+                if solved is None:
+                    continue
+                end_o = cam_o.origin_px + cam_o.jacobian_px_per_um @ solved[0]
+                lam = float((end_o - band.point_px) @ band.direction)
+                if not band.lam0_px <= lam <= band.lam1_px:
+                    continue
+                tip = end_o - math.sqrt(max(float(t_o @ m_o @ t_o), 0.0)) * t_o
+                best, best_err = flat_outline(tip, t_o, half_width), err
+            out[blind][name] = best
+    return out
