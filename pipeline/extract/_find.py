@@ -32,9 +32,11 @@ candidate used for b is not used for a.
 The result is a coarse outline per object (its tip, axis and width, a flat
 cap): the measurement (:mod:`pipeline.extract._measure`) then searches
 around it with a wide radius.  When a and b overlap in a view the regions
-merge and the detection may not find both; the extract stage then retries on
-later frames (and once tracking, mutual blocking is handled with the
-prediction).
+merge and the view's detection may not find both (touching parts that line
+up in a view make one dark band with no end in sight): :func:`pair_views`
+then places a part found in the other view on one of this view's bands
+(:class:`ViewFinds` keeps them all); once tracking, mutual blocking is
+handled with the prediction.
 """
 
 from __future__ import annotations
