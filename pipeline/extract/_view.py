@@ -251,7 +251,8 @@ def detect_views(images: Mapping, calibration, *, diameters_um: Mapping[str, flo
     ----------
     images : mapping
         Camera name ("i", "j") -> image (ndarray (H, W)) or None; an image
-        that cannot be used (:func:`image_status`) gives no finds.
+        that is not the calibration's size gives no finds (a blank one finds
+        nothing, and :func:`measure_view` gives its status).
     calibration : calibration.Calibration
     diameters_um : mapping, optional
         Known diameters.
@@ -261,13 +262,13 @@ def detect_views(images: Mapping, calibration, *, diameters_um: Mapping[str, flo
     -------
     dict
         Camera name -> ``{"a": ViewOutline or None, "b": ...}``, for :func:`measure_view`'s ``found``
-        (empty for an unusable image).
+        (empty for an image of the wrong size).
     """
     known = {k: (diameters_um or {}).get(k) for k in OBJECTS}
     finds = {}
     for cam, image in images.items():
         camera = calibration.cameras[cam]
-        usable = image is not None and image_status(image, camera, params) == "ok"
+        usable = image is not None and image.shape == tuple(camera.image_size_px)[::-1]
         finds[cam] = find_view(image, camera, known, params.detect) if usable else None
     return pair_views(calibration, finds, known, params.detect)
 
