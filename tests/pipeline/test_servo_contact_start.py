@@ -1,4 +1,4 @@
-"""The rendered servo loop started in contact, the two parts lined up into one dark bar in camera j, judged from the truth."""
+"""The rendered servo loop (the full vision pipeline) in contact, judged from the truth: a start with merged silhouettes, paper-sim's landings."""
 
 import dataclasses
 from pathlib import Path
@@ -32,3 +32,14 @@ def test_a_start_in_contact_with_merged_silhouettes_is_measured_and_detaches_wit
     # the contact is the start's (23 um deep), and detach ends it within 3 steps
     assert summary.contact_events == 1 and summary.longest_contact_steps <= 3
     assert summary.max_penetration_um > 20.0
+
+
+@pytest.mark.slow
+def test_rendered_paper_sim_detach_ends_each_contact_within_2_steps_and_never_holds(tmp_path):
+    scenario, render = load_servo_scenario(SCENARIOS / "paper-sim.toml")
+    scenario = dataclasses.replace(scenario, duration_s=2.2)  # the geometry-only run's first three contacts start at 0.50, 1.20, 2.02 s
+    summary = run_servo(scenario, tmp_path / "paper-sim.mcap", render=render, progress=False)
+    assert summary.hold_steps == 0
+    # the paper's plant: b lands on a and is lifted off within 2 steps, no more often than without vision (3 contacts by 2.2 s)
+    assert 1 <= summary.contact_events <= 3 and summary.longest_contact_steps <= 2
+    assert summary.max_penetration_um < 25.0  # the geometry-only run's deepest is 20.4 um (README)
