@@ -128,3 +128,26 @@ def test_an_axis_line_along_the_end_views_unresolved_direction_is_a_status_not_a
                                 axis_point_px=tuple(cam_j.origin_px), axis_offset_std_px=0.01)  # fmt: skip
     pose = reconstruct_object(ideal, seen, horizontal)
     assert pose.status == "end_undetermined" and pose.end_center_um is None
+
+
+def test_one_end_covariance_matches_monte_carlo():
+    """Camera j's end hidden: the end centre from camera i's end point and j's axis line, its covariance by Monte Carlo."""
+    c, axis = np.array([100.0, -200.0, 400.0]), unit(25.0, 0.0)
+    fi, fj = features("i", c, axis, cov=0.04), features("j", c, axis, end=False, cov=0.01)
+    pose = reconstruct_object(RIG, fi, fj, floor_end_px=0.0, floor_phi_rad=0.0)
+    assert pose.status == "partly_blocked"
+    np.testing.assert_allclose(pose.end_center_um, c, atol=1e-6)  # exact features: three equations, three unknowns
+    cov = np.reshape(pose.cov, (6, 6))[:3, :3]
+    rng = np.random.default_rng(8)
+    n_j = np.array([math.cos(fj.phi_rad), math.sin(fj.phi_rad)])  # across j's axis line
+    samples = []
+    for _ in range(3000):
+        ei = np.asarray(fi.end_point_px) + rng.normal(0, 0.2, 2)
+        aj = np.asarray(fj.axis_point_px) + rng.normal(0, 0.1) * n_j
+        p = reconstruct_object(RIG, ObjectFeatures("ok", (), fi.phi_rad, tuple(ei), fi.diameter_px, axis_point_px=fi.axis_point_px),
+                               ObjectFeatures("partly_blocked", (), fj.phi_rad, None, fj.diameter_px, axis_point_px=tuple(aj)),
+                               diameter_um=D_UM)  # fmt: skip
+        samples.append(p.end_center_um)
+    emp = np.cov(np.array(samples).T)
+    # 3000 samples: a variance's sampling error is 2.6 %; the one-end solution is linear in its inputs, so 10 % is ample
+    np.testing.assert_allclose(np.diag(emp), np.diag(cov), rtol=0.1)
