@@ -325,7 +325,7 @@ def pair_views(calibration, finds: dict, diameters_um: dict, params: DetectParam
     ----------
     calibration : calibration.Calibration
     finds : dict
-        Camera name ("i", "j") -> :class:`ViewFinds` of that view, or None (no usable image).
+        Camera name ("i", "j") -> :class:`ViewFinds` of that view, or None (no image of the calibration's size).
     diameters_um : dict
         ``{"a": D or None, "b": D or None}``, the known diameters.
     params : DetectParams
