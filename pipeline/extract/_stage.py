@@ -6,7 +6,9 @@ Per step (:class:`ExtractStage`):
    step's filtered pose (``/pose/filtered``, the track's) moved on by its
    velocity and axis rate.  Without one (the first frame, a part the track
    does not hold, or has ``lost``) the object is found by a first detection
-   over the full frame.
+   over both full frames (:func:`pipeline.extract.detect_views`: an object
+   found in one view is placed in the other, where touching parts may line
+   up into one dark band).
 2. **Limbs** in both views near the predicted (or detected) outlines
    (:func:`pipeline.extract.measure_view`); another object's predicted
    silhouette is avoided, which assigns edges when the two overlap in a view.
@@ -39,7 +41,7 @@ from calibration import reconstruct_direction
 from pipeline._params import from_section
 from pipeline.collision import Cylinder
 from pipeline.extract._geometry import cap_matrix
-from pipeline.extract._view import ExtractParams, ViewMeasurement, finish_view, measure_view, unavailable_features
+from pipeline.extract._view import ExtractParams, ViewMeasurement, detect_views, finish_view, measure_view, unavailable_features
 from pipeline.log._images import pixels_of
 from pipeline.messages import OBJECTS, FeaturesMessage, ObjectPose
 from pipeline.reconstruct import calibration_param, diameter_from_views
@@ -138,11 +140,12 @@ class ExtractStage:
         blur_before = self._blur_before(step)
         blur = {cam: dict(blur_before[cam]) for cam in _CAMERAS}
         images = {cam: pixels_of(step.messages.get(f"/cam_{cam}/image")) for cam in _CAMERAS}
+        found = detect_views(images, cal, diameters_um=self._known, params=self.params) if None in priors.values() else {}
         measured: dict[str, dict[str, ViewMeasurement] | None] = dict.fromkeys(_CAMERAS)
         for cam, image in images.items():
             if image is not None:
                 measured[cam] = measure_view(image, cal.cameras[cam], priors, diameters_um=self._known, params=self.params,
-                                             blur_px=blur_before[cam])  # fmt: skip
+                                             blur_px=blur_before[cam], found=found.get(cam))  # fmt: skip
         caps: dict[str, dict] = {cam: {} for cam in _CAMERAS}
         for name in OBJECTS:
             limbs = {cam: measured[cam][name].limbs for cam in _CAMERAS if measured[cam] is not None}
