@@ -8,7 +8,8 @@ from pipeline.extract import DetectParams, detect_view, find_view, pair_views
 from pipeline.reconstruct import reconstruct_object
 
 from .scenes import DIAMETER_UM, RIG, render, scene, tilted
-from .test_extract import END_TOL, PHI_TOL, assert_matches_truth, extract_stage, step_of
+from .test_extract import END_TOL, PHI_TOL, assert_matches_truth
+from .test_hard_frames import run
 
 KNOWN = {"a": DIAMETER_UM, "b": DIAMETER_UM}
 POSITION_TOL_UM = 1.5  # as test_hard_frames: what a frame with mutual blocking may be off without being marked
@@ -22,14 +23,13 @@ def lined_up(y_um=0.0):
 
 
 def test_touching_parts_lined_up_in_one_view_are_found_from_the_other_and_tracked_apart():
-    ext = extract_stage()
-    # b leaves a sideways in y from rest, 5 um/frame² up to 60 um/frame (3 mm/s, the stage's top speed), until its end shows in j
+    # b leaves a sideways in y from rest, 5 um/frame² up to 60 um/frame (3 mm/s, the stage's top speed), until its end shows in j;
+    # measured as the loop measures (extract predicting from the track's filtered poses)
     scenes = [lined_up(y) for y in np.cumsum(np.minimum(5.0 * np.maximum(np.arange(18) - 1, 0), 60.0))]
-    for k, s in enumerate(scenes):
-        pair = render(s, seed=k)
+    for k, (s, pair, features) in enumerate(run(scenes)):
         if k == 0:  # the problem: camera j's own detection finds neither part in the one dark bar
             assert detect_view(pair.image_j, RIG.cameras["j"], KNOWN, DetectParams()) == {"a": None, "b": None}
-        fi, fj = ext(step_of(pair, k))
+        fi, fj = features["i"], features["j"]
         for name in ("a", "b"):
             part, other = getattr(s, name), "b" if name == "a" else "a"
             truth_j = pair.views["j"][name]
