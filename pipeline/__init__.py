@@ -5,6 +5,7 @@ See ``README.md`` for the data flow and ``pipeline.collision`` for the
 projection collision detector.
 """
 
-from microservo import __version__  # noqa: F401  (re-exported: the project's version)
+from microservo import __version__
+from microservo_data import SCENARIOS_DIR
 
-from microservo_data import SCENARIOS_DIR  # noqa: E402  (re-exported: the shipped scenarios)
+__all__ = ["SCENARIOS_DIR", "__version__"]  # re-exported: the project's version, the shipped scenarios

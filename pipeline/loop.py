@@ -46,8 +46,8 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from pipeline._params import merge_section
 from microservo.errors import InputError
+from pipeline._params import merge_section
 from pipeline.messages import CollisionMessage
 
 __all__ = [

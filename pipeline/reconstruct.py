@@ -56,8 +56,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from calibration import calibration_from_dict, point_covariance, reconstruct_direction, reconstruct_point
-from pipeline._params import from_section
 from microservo.errors import InputError
+from pipeline._params import from_section
 from pipeline.messages import OBJECTS, ObjectFeatures, ObjectPose, PosesMessage
 
 __all__ = [

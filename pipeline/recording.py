@@ -47,8 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from calibration import Calibration, load_calibration
-from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, TRUTH_COLUMNS
 from microservo.errors import CalibrationError, RecordingError
+from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, TRUTH_COLUMNS
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_ahead, decode_image_bytes
 from pipeline.sources._protocol import STATUSES, CameraDescription, ClosingSource, Frame, SourceDescription
 

@@ -24,8 +24,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.collision import CollisionReport, Cylinder, detect
 from pipeline._params import as_section
+from pipeline.collision import CollisionReport, Cylinder, detect
 from pipeline.control import MODES, ControlConfig
 from pipeline.loop import PLANT, Step, build_stages, effective_config, run
 from pipeline.messages import ObjectPose, PosesMessage

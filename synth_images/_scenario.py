@@ -33,8 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from calibration import Calibration, RigErrors, load_calibration, rig_calibration
-from microservo_data import scenario_path
 from microservo.errors import ScenarioError
+from microservo_data import scenario_path
 from synth_images._scene import Dust, Gripper, Illumination, Optics, Part, Platform, Scene, Sensor, Specular
 
 __all__ = ["RunSpec", "Waypoint", "Trajectory", "Output", "Scenario", "load_scenario", "minimum_jerk", "exposure_poses", "EXPOSURE_STEP_PX"]

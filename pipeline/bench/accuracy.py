@@ -466,8 +466,8 @@ def _judge_servo_log(path) -> int:
     push) or steady.
     """
     from pipeline.log import open_run
-    from pipeline.loop import Step, stage_params
     from pipeline.loop import stage as registry_stage
+    from pipeline.loop import stage_params
     from pipeline.track import TrackStage
 
     run = open_run(path)

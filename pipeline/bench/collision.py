@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 
 HELP = "collision detection: scalar detect vs python-fcl and SLSQP, detect_batch vs a python-fcl loop"

@@ -168,8 +168,17 @@ def _small_messages(count: int) -> list[list[tuple[str, object]]]:
     from pipeline.log import _writer
     from pipeline.loop import Step
     from pipeline.messages import (
-        PARAM_NAMES, BodyState, CollisionMessage, ControlMessage, Edge, FeaturesMessage, ObjectFeatures, ObjectPose,
-        PosesMessage, StageMessage, StageState,
+        PARAM_NAMES,
+        BodyState,
+        CollisionMessage,
+        ControlMessage,
+        Edge,
+        FeaturesMessage,
+        ObjectFeatures,
+        ObjectPose,
+        PosesMessage,
+        StageMessage,
+        StageState,
     )  # fmt: skip
 
     steps = []

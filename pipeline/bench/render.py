@@ -63,12 +63,12 @@ def run(args) -> int:
             raise ValueError(f"--frame: expected 0..{sc.run.n_frames - 1} for {path}, got {k}")
         scene, _ = sc.scene(k)
         rng = np.random.default_rng(0)
-        ours = _times(lambda: render_pair(scene, rng), args.repeat)
+        ours = _times(lambda scene=scene, rng=rng: render_pair(scene, rng), args.repeat)
         pair = render_pair(scene, rng)
         sigma = max(scene.optics.sigma0_px, 0.5)
         noise = [np.empty(img.shape, np.float32) for img in (pair.image_i, pair.image_j)]
 
-        def peer():
+        def peer(pair=pair, noise=noise, sigma=sigma):
             for img, z in zip((pair.image_i, pair.image_j), noise):
                 cv2.GaussianBlur(img, (0, 0), sigma)
                 cv2.randn(z, 0.0, 1.0)

@@ -69,8 +69,8 @@ def _open(args):
     import cv2
 
     from calibration import rig_calibration
-    from pipeline.commands._sources import open_source_of
     from microservo.errors import RecordingError
+    from pipeline.commands._sources import open_source_of
 
     root = Path(args.source)
     native = not (args.cam_i or args.cam_j or args.topic_i or args.topic_j) and (root / "frames.csv").is_file()
@@ -164,8 +164,8 @@ def run(args) -> int:
     import numpy as np
 
     from calibration import rig_calibration, save_calibration
-    from pipeline.commands._sources import given_diameters
     from microservo.errors import SourceError
+    from pipeline.commands._sources import given_diameters
 
     out = Path(args.out)
     if out.exists() and not args.force:

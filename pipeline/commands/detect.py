@@ -25,8 +25,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from pipeline.collision import Cylinder, detect
     from microservo.errors import InputError
+    from pipeline.collision import Cylinder, detect
 
     spec = {"a": {}, "b": {}}
     if args.pair:

@@ -42,9 +42,9 @@ def run(args) -> int:
 
     from calibration import save_calibration
     from microservo import __version__
+    from microservo.errors import SourceError
     from pipeline.commands._sources import given_diameters, nothing_usable, open_source_of
     from pipeline.commands.process import print_problems
-    from microservo.errors import SourceError
     from pipeline.recording import FRAMES_COLUMNS, STAGE_COLUMNS
 
     out = Path(args.out)

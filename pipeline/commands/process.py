@@ -348,8 +348,8 @@ def print_problems(problems: list) -> None:
 
 
 def run(args) -> int:
-    from pipeline.commands._sources import given_diameters, nothing_usable, open_source_of, required_calibration
     from microservo.errors import SourceError
+    from pipeline.commands._sources import given_diameters, nothing_usable, open_source_of, required_calibration
     from pipeline.log import write_poses_csv
 
     if args.workers is not None and args.workers < 1:

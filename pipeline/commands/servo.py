@@ -38,7 +38,6 @@ def scenario_source(render):
     """The frame source a servo scenario's ``[source]`` table names (None without one)."""
     from microservo.errors import ScenarioError
     from pipeline.sources import CaptureSource, open_source
-
     from synth_images import ScenarioTable
 
     if "source" not in render.tables:

@@ -48,9 +48,9 @@ def run(args) -> int:
     import tomllib
 
     from microservo import __version__
+    from microservo.errors import InputError, ScenarioError
     from pipeline.control import MODES
     from pipeline.engine import TaskFailed, connect, run_tasks
-    from microservo.errors import InputError, ScenarioError
     from pipeline.servo import load_servo_scenario
     from pipeline.sweep import parse_vary, read_runs_csv, run_columns, run_sample, sample_table, write_report, write_runs_csv
 

@@ -52,7 +52,7 @@ from pipeline.extract._measure import (  # noqa: E402
     measure_limbs,
     window_for_blur,
 )
-from pipeline.extract._stage import ExtractStageParams, ExtractStage, predicted_pose  # noqa: E402
+from pipeline.extract._stage import ExtractStage, ExtractStageParams, predicted_pose  # noqa: E402
 from pipeline.extract._view import (  # noqa: E402
     STATUSES,
     ExtractParams,

@@ -7,8 +7,8 @@ import functools
 from collections.abc import Iterable
 from pathlib import Path
 
-from pipeline.messages import OBJECTS, PosesMessage, Record
 from microservo.recording_format import TRUTH_COLUMNS
+from pipeline.messages import OBJECTS, PosesMessage, Record
 
 __all__ = ["POSES_COLUMNS", "flatten", "write_poses_csv", "write_topic_csv"]
 

@@ -9,8 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from jsonschema import Draft202012Validator, ValidationError
 
-from pipeline.collision import Cylinder, detect
 from microservo.errors import MessageError
+from pipeline.collision import Cylinder, detect
 from pipeline.messages import (
     MESSAGE_TYPES,
     PARAM_NAMES,

@@ -140,10 +140,9 @@ def test_the_pose_covariance_is_the_scatter_of_rendered_frames():
     second and third frames are measured as the loop measures them (extract
     predicting from the track).
     """
-    from synth_images import Gripper, Optics, Part, Platform, Scene, Sensor, render_pair
-
     from pipeline.loop import build_stages
     from pipeline.loop import run as run_loop
+    from synth_images import Gripper, Optics, Part, Platform, Scene, Sensor, render_pair
 
     rng = np.random.default_rng(5)
     nis = []
@@ -160,7 +159,7 @@ def test_the_pose_covariance_is_the_scatter_of_rendered_frames():
         out = []
         frames = ((m, render_pair(scene, np.random.default_rng([5, k, m]))) for m in range(3))
         run_loop((Step(m, m * 20_000_000, {"/cam_i/image": p.image_i, "/cam_j/image": p.image_j}) for m, p in frames), stages,
-                 lambda step: out.append(step.messages["/pose/raw"]))  # fmt: skip
+                 lambda step, out=out: out.append(step.messages["/pose/raw"]))  # fmt: skip
         for poses in out[1:]:
             for name, part in (("a", a), ("b", b)):
                 pose = poses.objects[name]

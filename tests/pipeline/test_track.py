@@ -79,7 +79,7 @@ def test_the_driven_smoother_is_the_batch_least_squares_solution():
     f, _, _ = driven_model(cfg)
     n_theta = dim * n
     x0, p0 = trk.history[0][0], trk.history[0][1]
-    a_map, c_map = np.zeros((dim, n_theta)), np.zeros(dim)
+    a_map = np.zeros((dim, n_theta))
     a_map[:, :dim] = np.eye(dim)
     vals, vecs = np.linalg.eigh(p0)
     w0 = (vecs / np.sqrt(vals)).T  # whitening of the start prior

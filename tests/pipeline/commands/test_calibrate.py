@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from calibration import load_calibration, project
-from pipeline.cli import main
 from synth_images import load_scenario, write_recording
 
 SCENARIO = """

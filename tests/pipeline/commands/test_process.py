@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.cli import main
 from pipeline.log import open_run
 from synth_images import load_scenario, write_recording
 

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.extract import fit_line, fit_location, level_noise, window_for_blur
 from pipeline.extract import _kernels as K
+from pipeline.extract import fit_line, fit_location, level_noise, window_for_blur
 from synth_images import Optics, Part, Scene, Sensor, render_pair
 
 from .scenes import RIG

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from calibration import calibration_to_dict
-from pipeline.extract import extract_view, image_status, level_noise
 from pipeline.extract import _kernels as K
+from pipeline.extract import extract_view, image_status, level_noise
 from pipeline.log import open_run
 from pipeline.loop import Step, build_stages, effective_config
 from synth_images import Optics, Sensor, Specular, load_scenario, write_recording

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.cli import main
 from pipeline.log import RunWriter, open_run
 from pipeline.loop import Step, build_stages, effective_config, run
 from pipeline.messages import ObjectPose, PosesMessage
@@ -51,7 +50,7 @@ def test_summary_lists_topics_contact_frames_and_statuses(run_cli, full_log):
     assert code == 0
     assert "complete" in out.splitlines()[0]
     for topic in steps[0].messages:
-        line = next(l for l in out.splitlines() if l.strip().startswith(topic + " "))
+        line = next(text for text in out.splitlines() if text.strip().startswith(topic + " "))
         assert line.split()[-1] == "5"
     lines = [" ".join(line.split()) for line in out.splitlines()]
     assert "/collision microservo.CollisionMessage json 5" in lines
@@ -78,7 +77,7 @@ def test_step_prints_every_frame_without_a_terminal(run_cli, monkeypatch, full_l
     code, out, _ = run_cli("replay", path, "--step", "--topics", "/collision", "/cam_j/image")
     assert code == 0
     assert re.findall(r"frame (\d+)  t = ", out) == ["0", "1", "2", "3", "4"]
-    lines = [l for l in out.splitlines() if l.strip().startswith("/collision")]
+    lines = [text for text in out.splitlines() if text.strip().startswith("/collision")]
     assert json.loads(lines[3].split(None, 1)[1]) == steps[3].messages["/collision"].to_json()
     assert "image 96x64 uint16" in out
 
@@ -116,7 +115,7 @@ def test_rerun_with_a_changed_parameter_names_the_stage_and_frames(run_cli, appr
     assert code == 1
     # a's radius grows by 200 um: every clearance drops by 200 um, so every frame differs
     assert "stage collision (/collision): 10 frames differ: 0-9" in out
-    lines = {int(l.split()[1]): l for l in out.splitlines() if l.strip().startswith("frame ")}
+    lines = {int(text.split()[1]): text for text in out.splitlines() if text.strip().startswith("frame ")}
     for k, gap in enumerate(GAPS_UM):
         before, after = map(float, re.search(r"clearance_um (\S+) -> (\S+);", lines[k]).groups())
         assert before == gap and after == pytest.approx(gap - 200.0, abs=1e-9)  # exact distance of parallel shells
