@@ -98,11 +98,14 @@ def load_calibration(path) -> Calibration:
         If the file cannot be read.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
     try:
-        doc = json.loads(text)
+        doc = json.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise CalibrationError(f"{path}: expected UTF-8 JSON text, found byte {exc.object[exc.start]:#04x} at offset {exc.start}") from None
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"{path}: not valid JSON: {exc}") from None
+    except RecursionError:
+        raise CalibrationError(f"{path}: expected a calibration document, found JSON nested too deeply to read") from None
     return calibration_from_dict(doc, str(path))
 
 

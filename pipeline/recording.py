@@ -252,7 +252,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
             meta = json.loads(meta_path.read_text(encoding="utf-8"))
             if not isinstance(meta, dict):
                 raise ValueError(f"expected a JSON object, got {type(meta).__name__}")
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:
             warnings.append(f"{meta_path}: ignored: {exc}")
             meta = None
     truth = ()

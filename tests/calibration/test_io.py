@@ -87,3 +87,13 @@ def test_not_json(tmp_path):
     path.write_text("{units: um")
     with pytest.raises(CalibrationError, match="not valid JSON"):
         load_calibration(path)
+
+
+def test_not_utf8_and_nested_too_deeply(tmp_path):
+    path = tmp_path / "calibration.json"
+    path.write_bytes(b'{"units": "\xcf"}')
+    with pytest.raises(CalibrationError, match=r"calibration.json: expected UTF-8 JSON text, found byte 0xcf at offset 11"):
+        load_calibration(path)
+    path.write_text("[" * 100_000)
+    with pytest.raises(CalibrationError, match=r"calibration.json: expected a calibration document, found JSON nested too deeply"):
+        load_calibration(path)

@@ -1,0 +1,318 @@
+"""Fuzzing the recording folder a user hands to ``process``, ``import`` and ``calibrate``: frames.csv, meta.json, calibration.json, images.
+
+Every run passes :func:`fuzzing.outcome` (exit 0, or exit 2 with one line
+naming the file; never a traceback), and the frames the mutation left alone
+must all be in what the command wrote: the run log's ``/cam_i/image``
+messages (``process``), the new frames.csv (``import``).
+"""
+
+import csv
+import io
+import json
+import shutil
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import tifffile
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from pipeline.log import open_run
+
+from .fuzzing import bit_flipped, outcome, random_bytes, truncated
+
+ROOT = Path(__file__).resolve().parents[3]
+SAMPLE = ROOT / "data" / "sample-recording"
+FRAMES = 6  # enough for the filter; each process run stays near a second
+FUZZ = settings(max_examples=25, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+                    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3), max_leaves=6)  # fmt: skip
+
+
+@pytest.fixture(scope="session")
+def pristine(tmp_path_factory):
+    """The shipped sample recording cut to its first :data:`FRAMES` frames."""
+    rec = tmp_path_factory.mktemp("pristine") / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = list(csv.reader(open(rec / "frames.csv", newline="")))
+    write_rows(rec / "frames.csv", rows[: FRAMES + 1])
+    return rec
+
+
+def write_rows(path, rows):
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        csv.writer(f).writerows(rows)
+
+
+def times_of(rec) -> list[int]:
+    return [int(r["t_ns"]) for r in csv.DictReader(open(rec / "frames.csv", newline=""))]
+
+
+class Copy:
+    """A fresh copy of the pristine recording in a temporary folder (hypothesis examples cannot share pytest's tmp_path)."""
+
+    def __init__(self, pristine):
+        self._tmp = tempfile.TemporaryDirectory()
+        self.dir = Path(self._tmp.name)
+        self.rec = self.dir / "rec"
+        shutil.copytree(pristine, self.rec)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self._tmp.cleanup()
+
+
+def process(run_cli, copy, kind, *names, options=()):
+    """``process`` on the copy: (exit code, t_ns of the logged frame images)."""
+    out = copy.dir / "run.mcap"
+    code = outcome("process", kind, run_cli("process", copy.rec, *options, "--out", out, "--quiet"), copy.rec, *names)
+    logged = set()
+    if code == 0:
+        logged = {m.t_ns for m in open_run(out).messages(["/cam_i/image"])}
+    return code, logged
+
+
+# -- frames.csv --------------------------------------------------------------------------------------------------------
+
+NOT_INT = st.text(max_size=12).filter(lambda s: not _is_int(s))
+ROW_DAMAGE = st.one_of(
+    st.none(),
+    st.tuples(st.just("drop")),
+    st.tuples(st.just("few_fields"), st.integers(0, 2)),
+    st.tuples(st.just("bad_t"), NOT_INT),
+    st.tuples(st.just("missing_cam"), st.sampled_from(["cam_i", "cam_j"]), st.text(max_size=12)),
+    st.tuples(st.just("junk_row_after"), st.lists(st.text(max_size=10), max_size=6).filter(lambda r: not r or not _is_int(r[0]))),
+)
+
+
+def _is_int(text: str) -> bool:
+    try:
+        int(text.strip())
+        return True
+    except ValueError:
+        return False
+
+
+@pytest.mark.slow
+@FUZZ
+@given(damage=st.lists(ROW_DAMAGE, min_size=FRAMES, max_size=FRAMES))
+def test_damaged_rows_of_frames_csv_lose_only_themselves(run_cli, pristine, damage):
+    with Copy(pristine) as copy:
+        rows = list(csv.reader(open(copy.rec / "frames.csv", newline="")))
+        header, data = rows[0], rows[1:]
+        out, kept = [header], []
+        for row, d in zip(data, damage):
+            if d is None:
+                out.append(row)
+                kept.append(int(row[0]))
+            elif d[0] == "few_fields":
+                out.append(row[: d[1]])
+            elif d[0] == "bad_t":
+                out.append([d[1], *row[1:]])
+            elif d[0] == "missing_cam":
+                # a name that is no file of the folder (text made of a real image's name would be one)
+                name = d[2] if not (copy.rec / d[2].strip()).is_file() else d[2] + ".gone"
+                out.append([row[0], name, row[2]] if d[1] == "cam_i" else [row[0], row[1], name])
+            elif d[0] == "junk_row_after":
+                out += [row, d[1]]
+                kept.append(int(row[0]))
+        write_rows(copy.rec / "frames.csv", out)
+        code, logged = process(run_cli, copy, "frames.csv rows", "frames.csv")
+        assert code == (0 if kept else 2)
+        assert logged == set(kept)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(seed=st.integers(0, 2**32 - 1), how=st.sampled_from(["truncate", "flip", "flip 8", "random bytes", "header"]))
+def test_any_frames_csv_bytes(run_cli, pristine, seed, how):
+    rng = np.random.default_rng(seed)
+    with Copy(pristine) as copy:
+        path = copy.rec / "frames.csv"
+        data = path.read_bytes()
+        if how == "truncate":
+            data = truncated(data, rng)
+        elif how.startswith("flip"):
+            data = bit_flipped(data, rng, flips=int(how.split()[-1]) if " " in how else 1)
+        elif how == "random bytes":
+            data = random_bytes(rng)
+        else:
+            data = random_bytes(rng, 40) + data[data.index(b"\n"):]
+        path.write_bytes(data)
+        process(run_cli, copy, f"frames.csv bytes: {how}", "frames.csv")
+
+
+# -- meta.json ---------------------------------------------------------------------------------------------------------
+
+META_DAMAGE = st.one_of(
+    st.tuples(st.just("objects.a.diameter_um"), JSON | st.sampled_from([0, -985.0, 1e-300, 1e300, "985"])),
+    st.tuples(st.just("objects.b"), JSON),
+    st.tuples(st.just("objects"), JSON),
+    st.tuples(st.just("bit_depth"), JSON),
+    st.tuples(st.just("."), JSON),
+    st.tuples(st.just("bytes"), st.binary(max_size=64) | st.sampled_from([b"[" * 100_000, b'{"objects": "\xcf"}'])),
+)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(damage=META_DAMAGE)
+def test_any_meta_json_keeps_every_frame(run_cli, pristine, damage):
+    with Copy(pristine) as copy:
+        path = copy.rec / "meta.json"
+        where, value = damage
+        if where == "bytes":
+            path.write_bytes(value)
+        else:
+            doc = json.loads(path.read_text())
+            if where == ".":
+                doc = value
+            else:
+                *parents, last = where.split(".")
+                node = doc
+                for key in parents:
+                    node = node[key]
+                node[last] = value
+            path.write_text(json.dumps(doc))
+        code, logged = process(run_cli, copy, "meta.json", "meta.json")
+        assert code == 0  # meta.json is optional: a bad one is a warning
+        assert logged == set(times_of(copy.rec))
+
+
+# -- calibration.json --------------------------------------------------------------------------------------------------
+
+CAL_PATHS = ["units", "cameras", "cameras.i", "cameras.j.jacobian_px_per_um", "cameras.i.origin_px", "cameras.j.image_size_px",
+             "cameras.i.jacobian_px_per_um.0", "cameras.j.origin_px.1", "cameras.i.image_size_px.0"]  # fmt: skip
+NUMBERS = st.sampled_from([0, -1, 1e-300, 1e300, float("nan"), float("inf"), 2**70, True, 640.5, "640"])
+
+
+@pytest.mark.slow
+@FUZZ
+@given(where=st.sampled_from(CAL_PATHS), value=JSON | NUMBERS, delete=st.booleans())
+def test_any_calibration_json(run_cli, pristine, where, value, delete):
+    with Copy(pristine) as copy:
+        path = copy.rec / "calibration.json"
+        doc = json.loads(path.read_text())
+        *parents, last = where.split(".")
+        node = doc
+        for key in parents:
+            node = node[int(key) if isinstance(node, list) else key]
+        key = int(last) if isinstance(node, list) else last
+        if delete:
+            del node[key]
+        else:
+            node[key] = value
+        path.write_text(json.dumps(doc))  # NaN and Infinity as Python's json writes them
+        code, logged = process(run_cli, copy, "calibration.json values", "calibration.json", "wrong_size", "no frame gave a pose")
+        if code == 0:
+            assert logged  # a calibration that still fits the images measures them
+
+
+@pytest.mark.slow
+@FUZZ
+@given(seed=st.integers(0, 2**32 - 1), how=st.sampled_from(["truncate", "flip", "random bytes", "zero bytes", "not utf-8", "nested"]))
+def test_any_calibration_json_bytes(run_cli, pristine, seed, how):
+    rng = np.random.default_rng(seed)
+    with Copy(pristine) as copy:
+        path = copy.rec / "calibration.json"
+        data = path.read_bytes()
+        data = {"truncate": lambda: truncated(data, rng), "flip": lambda: bit_flipped(data, rng), "random bytes": lambda: random_bytes(rng),
+                "zero bytes": lambda: b"", "not utf-8": lambda: b"\xff\xfe" + data, "nested": lambda: b"[" * 100_000}[how]()  # fmt: skip
+        path.write_bytes(data)
+        code, logged = process(run_cli, copy, f"calibration.json bytes: {how}", "calibration.json", "wrong_size", "no frame gave a pose")
+        if code == 0:
+            assert logged
+
+
+# -- image files -------------------------------------------------------------------------------------------------------
+
+IMAGE_DAMAGE = ["zero bytes", "truncated", "bit flips", "random bytes", "wrong size", "16-bit", "colour", "float32 TIFF", "int32 TIFF",
+                "2 pages", "1x1", "JPEG named .png", "directory"]  # fmt: skip
+# decoded and used: OpenCV converts these to grey 8/16-bit of the right size (of a multi-page TIFF, its first page)
+USABLE = {"16-bit", "colour", "JPEG named .png", "2 pages"}
+
+
+def damage_image(path: Path, how: str, rng: np.random.Generator) -> None:
+    """Replace the image file ``path`` by a damaged one."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = path.read_bytes()
+    if how == "zero bytes":
+        path.write_bytes(b"")
+    elif how == "truncated":
+        path.write_bytes(truncated(data, rng))
+    elif how == "bit flips":
+        path.write_bytes(bit_flipped(data, rng, flips=int(rng.integers(1, 20))))
+    elif how == "random bytes":
+        path.write_bytes(random_bytes(rng, 5000))
+    elif how == "wrong size":
+        cv2.imwrite(str(path), cv2.resize(image, (image.shape[1] // 2, image.shape[0])))
+    elif how == "16-bit":
+        cv2.imwrite(str(path), image.astype(np.uint16) * 257)
+    elif how == "colour":
+        cv2.imwrite(str(path), np.dstack([image] * 3))
+    elif how == "JPEG named .png":
+        path.write_bytes(cv2.imencode(".jpg", image)[1].tobytes())
+    elif how == "float32 TIFF":
+        buf = io.BytesIO()
+        tifffile.imwrite(buf, image.astype(np.float32) / 255)
+        path.write_bytes(buf.getvalue())
+    elif how == "int32 TIFF":
+        buf = io.BytesIO()
+        tifffile.imwrite(buf, image.astype(np.int32))
+        path.write_bytes(buf.getvalue())
+    elif how == "2 pages":
+        buf = io.BytesIO()
+        tifffile.imwrite(buf, np.stack([image, image]))
+        path.write_bytes(buf.getvalue())
+    elif how == "1x1":
+        cv2.imwrite(str(path), image[:1, :1])
+    elif how == "directory":
+        path.unlink()
+        path.mkdir()
+    else:
+        raise ValueError(how)
+
+
+@pytest.mark.slow
+@FUZZ
+@given(damage=st.lists(st.tuples(st.integers(0, FRAMES - 1), st.sampled_from("ij"), st.sampled_from(IMAGE_DAMAGE)), min_size=1, max_size=4),
+       seed=st.integers(0, 2**32 - 1))  # fmt: skip
+def test_damaged_images_lose_only_their_frame(run_cli, pristine, damage, seed):
+    rng = np.random.default_rng(seed)
+    with Copy(pristine) as copy:
+        times = times_of(copy.rec)
+        lost = set()
+        done = set()
+        for frame, cam, how in damage:
+            if (frame, cam) in done:
+                continue
+            done.add((frame, cam))
+            damage_image(copy.rec / f"cam_{cam}" / f"{frame:06d}.png", how, rng)
+            if how not in USABLE:
+                lost.add(times[frame])
+        kinds = sorted({how for _, _, how in damage})
+        code, logged = process(run_cli, copy, "image files", "png")
+        assert code == 0
+        # a bit flip may hit a byte that does not matter (PNG's ancillary data) or a truncation keep a decodable prefix... no:
+        # PNG's CRCs make OpenCV refuse every flipped or cut IDAT; the frames with a usable image must all be there
+        assert set(times) - lost <= logged, kinds
+        assert not logged & {times[f] for f, _, how in damage if how in ("zero bytes", "random bytes", "wrong size", "1x1", "directory")}
+
+
+@pytest.mark.parametrize("how", IMAGE_DAMAGE)
+def test_import_keeps_the_frames_around_a_damaged_image(run_cli, pristine, how):
+    rng = np.random.default_rng(len(how))
+    with Copy(pristine) as copy:
+        times = times_of(copy.rec)
+        damage_image(copy.rec / "cam_j" / "000002.png", how, rng)
+        out = copy.dir / "imported"
+        code = outcome("import", "image files", run_cli("import", copy.rec, "--out", out, "--quiet"), copy.rec)
+        assert code == 0
+        got = times_of(out)
+        assert set(times) - {times[2]} <= set(got)
+        assert (times[2] in got) == (how in USABLE)
