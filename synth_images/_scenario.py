@@ -598,9 +598,13 @@ def load_scenario(path, table: dict | None = None) -> Scenario:
     path = scenario_path(path)
     source = str(path)
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8")) if table is None else table
+        doc = tomllib.loads(path.read_bytes().decode("utf-8")) if table is None else table
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{source}: expected UTF-8 TOML text, found byte {exc.object[exc.start]:#04x} at offset {exc.start}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ScenarioError(f"{source}: expected a scenario, found TOML nested too deeply to read") from None
     top = ScenarioTable(doc, "", source, tuple(SECTIONS))
     run = _run(top.sub("scenario", SECTIONS["scenario"]))
     calibration = _calibration(top.sub("calibration", SECTIONS["calibration"]), path.parent, run.image_size_px)

@@ -30,22 +30,29 @@ def run(args) -> int:
 
     spec = {"a": {}, "b": {}}
     if args.pair:
-        with open(args.pair, encoding="utf-8") as fh:
-            try:
-                loaded = json.load(fh)
-            except json.JSONDecodeError as exc:
-                raise InputError(f"{args.pair}: expected JSON, got a syntax error at line {exc.lineno}: {exc.msg}") from exc
+        with open(args.pair, "rb") as fh:
+            raw = fh.read()
+        try:
+            loaded = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError as exc:
+            raise InputError(f"{args.pair}: expected UTF-8 JSON text, found byte {raw[exc.start]:#04x} at offset {exc.start}") from None
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{args.pair}: expected JSON, got a syntax error at line {exc.lineno}: {exc.msg}") from None
+        except RecursionError:
+            raise InputError(f"{args.pair}: expected a pair of cylinders, found JSON nested too deeply to read") from None
         if not isinstance(loaded, dict):
             raise InputError(f"{args.pair}: expected an object with keys 'a' and 'b', got {type(loaded).__name__}")
         for name in ("a", "b"):
             if not isinstance(loaded.get(name), dict):
                 raise InputError(f"{args.pair}: expected key '{name}' holding an object, found {loaded.get(name)!r}")
             spec[name] = dict(loaded[name])
+    flagged = {"a": False, "b": False}
     for name in ("a", "b"):
         for key, flag in (("end_center_um", "center"), ("axis", "axis"), ("diameter_um", "diameter")):
             value = getattr(args, f"{name}_{flag}")
             if value is not None:
                 spec[name][key] = value
+                flagged[name] = True
         missing = [k for k in ("end_center_um", "axis", "diameter_um") if k not in spec[name]]
         if missing:
             source = args.pair or "the flags"
@@ -55,7 +62,8 @@ def run(args) -> int:
         try:
             cyl[name] = Cylinder(spec[name]["end_center_um"], spec[name]["axis"], spec[name]["diameter_um"])
         except ValueError as exc:
-            raise InputError(f"cylinder '{name}': {exc}") from exc
+            source = (f"{args.pair} with the --{name}-* flags" if flagged[name] else args.pair) if args.pair else "the flags"
+            raise InputError(f"{source}: cylinder '{name}': {exc}") from exc
     report = detect(cyl["a"], cyl["b"], paper_literal=args.paper_literal)
     json.dump(report.to_dict(), sys.stdout, indent=args.indent)
     sys.stdout.write("\n")

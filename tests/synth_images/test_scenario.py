@@ -151,3 +151,13 @@ def test_bad_toml_and_calibration_file(tmp_path):
     text = TINY.replace("magnification = 0.25\nrotation_deg = 0.2", 'file = "missing.json"')
     with pytest.raises(OSError):
         load_scenario(_write(tmp_path, text))
+
+
+def test_a_scenario_not_utf8_or_nested_too_deeply_is_named(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_bytes(b'[scenario]\nname = "caf\xe9"\n')
+    with pytest.raises(ScenarioError, match=r"bad.toml: expected UTF-8 TOML text, found byte 0xe9 at offset 22"):
+        load_scenario(path)
+    path.write_text("x = " + "[" * 100_000)
+    with pytest.raises(ScenarioError, match=r"bad.toml: expected a scenario, found TOML nested too deeply to read"):
+        load_scenario(path)

@@ -18,17 +18,20 @@ import numpy as np
 TRIED: Counter = Counter()
 
 
-def outcome(command: str, kind: str, result, *names) -> int:
-    """Check one run ``(code, out, err)`` of ``microservo COMMAND`` and count it; returns the exit code."""
+def outcome(command: str, kind: str, result, *names, also: tuple = ()) -> int:
+    """Check one run ``(code, out, err)`` of ``microservo COMMAND`` and count it; returns the exit code.
+
+    ``also``: exit codes the command gives on purpose besides 0 and 2 (``replay --diff``'s 1); ``COMMAND`` may carry its mode (``replay --step``).
+    """
     code, out, err = result
     assert "Traceback" not in err and "Traceback" not in out, err
     TRIED[(command, kind, f"exit {code}")] += 1
-    if code == 0:
-        return 0
+    if code == 0 or code in also:
+        return code
     assert code == 2, f"exit code {code}: {err}"
     lines = [line for line in err.splitlines() if line.strip()]
-    assert lines and lines[-1].startswith(f"microservo {command}: error: "), err
-    assert sum(line.startswith("microservo ") for line in lines) == 1, err
+    assert lines and lines[-1].startswith(f"microservo {command.split()[0]}: error: "), err
+    assert sum(": error: " in line for line in lines) == 1, err
     assert any(str(n) in lines[-1] for n in names), f"the error does not name any of {[str(n) for n in names]}: {lines[-1]}"
     return 2
 

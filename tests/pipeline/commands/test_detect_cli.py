@@ -59,3 +59,18 @@ def test_bad_input_is_one_line_on_stderr_and_exit_2(run_cli_process, tmp_path, c
 def test_missing_file_names_the_file(run_cli_process):
     out = run_cli_process("detect", "no/such/pair.json")
     assert out.returncode == 2 and "no/such/pair.json" in out.stderr
+
+
+def test_a_bad_pair_file_is_named_in_its_error(run_cli, tmp_path):
+    pair = tmp_path / "pair.json"
+    pair.write_text('{"a": {"end_center_um": 0, "axis": [0, 0, -1], "diameter_um": 1}, "b": {"end_center_um": [0, 0, 1], "axis": [0, 0, 1]}}')
+    code, _, err = run_cli("detect", pair, "--b-diameter", "1")
+    assert code == 2 and f"{pair}: cylinder 'a': end_center_um: expected shape (3,), got shape ()" in err
+    code, _, err = run_cli("detect", pair, "--a-center", "0", "0", "0", "--b-diameter", "-1")
+    assert code == 2 and f"{pair} with the --b-* flags: cylinder 'b': diameter_um: expected a number > 0, got -1.0" in err
+    pair.write_bytes(b'{"\xe9": 1}')
+    code, _, err = run_cli("detect", pair)
+    assert code == 2 and err == f"microservo detect: error: {pair}: expected UTF-8 JSON text, found byte 0xe9 at offset 2\n"
+    pair.write_text("[" * 100_000)
+    code, _, err = run_cli("detect", pair)
+    assert code == 2 and f"{pair}: expected a pair of cylinders, found JSON nested too deeply to read" in err

@@ -1,0 +1,129 @@
+"""Fuzzing scenario files (TOML) handed to ``render`` and ``servo``: any value at any key, unknown keys, damaged bytes.
+
+A mutated scenario is either run (exit 0) or refused with one line naming
+the file (exit 2); never a traceback.  The values are drawn from small ones
+of every TOML type, so a valid mutation still renders in a second or two.
+"""
+
+import json
+import math
+import tempfile
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from .fuzzing import bit_flipped, outcome, random_bytes, truncated
+
+ROOT = Path(__file__).resolve().parents[3]
+SCENARIOS = ROOT / "data" / "scenarios"
+FUZZ = settings(max_examples=40, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+SMALL = st.one_of(
+    st.sampled_from([0, 1, 2, -1, 3, 0.0, 0.5, -0.5, 1e-300, float("nan"), float("inf"), -float("inf"), True, False]),
+    st.text(max_size=6),
+)
+VALUE = st.recursive(SMALL, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(["a", "b", "t_s", "x"]), inner, max_size=2),
+                     max_leaves=5)  # fmt: skip
+
+
+def toml_value(v) -> str:
+    """``v`` as a TOML value (inline tables for dicts)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(map(toml_value, v)) + "]"
+    return "{" + ", ".join(f"{json.dumps(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
+
+
+def toml_text(doc: dict) -> str:
+    """The scenario document back as TOML: each top-level table a ``[section]`` of key = value lines."""
+    lines = []
+    for section, table in doc.items():
+        if not isinstance(table, dict):
+            lines.insert(0, f"{json.dumps(section)} = {toml_value(table)}")
+            continue
+        lines.append(f"[{json.dumps(section)}]")
+        lines += [f"{json.dumps(k)} = {toml_value(v)}" for k, v in table.items()]
+    return "\n".join(lines) + "\n"
+
+
+def leaves(doc, prefix=()):
+    """Every key path of the document, tables and values."""
+    for k, v in doc.items() if isinstance(doc, dict) else enumerate(doc):
+        yield (*prefix, k)
+        if isinstance(v, (dict, list)):
+            yield from leaves(v, (*prefix, k))
+
+
+def mutated(doc: dict, data) -> dict:
+    """``doc`` with one of: a value replaced, a key deleted, an unknown key added (drawn by hypothesis' ``data``)."""
+    paths = list(leaves(doc))
+    path = data.draw(st.sampled_from(paths))
+    *parents, last = path
+    node = doc
+    for k in parents:
+        node = node[k]
+    how = data.draw(st.sampled_from(["replace", "delete", "add"]))
+    if how == "replace":
+        node[last] = data.draw(VALUE)
+    elif how == "delete":
+        del node[last]
+    elif isinstance(node, dict):
+        node[data.draw(st.sampled_from(["extra", "seed", "t_s", "diameter_um"]))] = data.draw(VALUE)
+    else:
+        node.append(data.draw(VALUE))
+    return doc
+
+
+def scenario_file(folder: Path, name: str, data) -> Path:
+    doc = tomllib.loads((SCENARIOS / name).read_text())
+    for _ in range(data.draw(st.integers(1, 3))):
+        doc = mutated(doc, data)
+    path = folder / "mutated.toml"
+    path.write_text(toml_text(doc))
+    return path
+
+
+@pytest.mark.slow
+@FUZZ
+@given(data=st.data())
+def test_render_any_scenario(run_cli, data):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = scenario_file(Path(tmp), "sample.toml", data)
+        outcome("render", "scenario values", run_cli("render", path, "--out", Path(tmp) / "rec", "--quiet"), "mutated.toml")
+
+
+@pytest.mark.slow
+@FUZZ
+@given(data=st.data())
+def test_servo_any_scenario(run_cli, data):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = scenario_file(Path(tmp), "paper-sim.toml", data)
+        result = run_cli("servo", "--scenario", path, "--geometry-only", "--duration", "0.1", "--out", Path(tmp) / "run.mcap", "--quiet")
+        outcome("servo", "scenario values", result, "mutated.toml")
+
+
+@pytest.mark.slow
+@settings(max_examples=30, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(seed=st.integers(0, 2**32 - 1), how=st.sampled_from(["truncate", "flip", "random bytes", "not utf-8", "nested", "zero bytes"]))
+def test_any_scenario_bytes(run_cli, seed, how):
+    rng = np.random.default_rng(seed)
+    data = (SCENARIOS / "paper-sim.toml").read_bytes()
+    data = {"truncate": lambda: truncated(data, rng), "flip": lambda: bit_flipped(data, rng, flips=3), "random bytes": lambda: random_bytes(rng),
+            "not utf-8": lambda: data.replace(b"paper-sim", b"paper\xe9sim"), "nested": lambda: b"x = " + b"[" * 100_000,
+            "zero bytes": lambda: b""}[how]()  # fmt: skip
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "mutated.toml"
+        path.write_bytes(data)
+        result = run_cli("servo", "--scenario", path, "--geometry-only", "--duration", "0.1", "--out", Path(tmp) / "run.mcap", "--quiet")
+        outcome("servo", f"scenario bytes: {how}", result, "mutated.toml")
+        outcome("render", f"scenario bytes: {how}", run_cli("render", path, "--out", Path(tmp) / "rec", "--quiet"), "mutated.toml")
