@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 
 from calibration._camera import Calibration, Camera
+from pipeline._validation import parse_text_file
 from pipeline.errors import CalibrationError
 
 __all__ = ["load_calibration", "save_calibration", "calibration_from_dict", "calibration_to_dict"]
@@ -99,13 +100,9 @@ def load_calibration(path) -> Calibration:
     """
     path = Path(path)
     try:
-        doc = json.loads(path.read_bytes().decode("utf-8"))
-    except UnicodeDecodeError as exc:
-        raise CalibrationError(f"{path}: expected UTF-8 JSON text, found byte {exc.object[exc.start]:#04x} at offset {exc.start}") from None
+        doc = parse_text_file(path, json.loads, "JSON", "a calibration document", CalibrationError)
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"{path}: not valid JSON: {exc}") from None
-    except RecursionError:
-        raise CalibrationError(f"{path}: expected a calibration document, found JSON nested too deeply to read") from None
     return calibration_from_dict(doc, str(path))
 
 

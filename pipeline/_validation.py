@@ -21,6 +21,7 @@ __all__ = [
     "check_unit_vector",
     "check_vector",
     "check_vectors",
+    "parse_text_file",
     "readonly",
 ]
 
@@ -111,6 +112,39 @@ def check_nonnegative(value, name: str) -> float:
     if not x >= 0:
         raise ValueError(f"{name}: expected a number >= 0, got {x}")
     return x
+
+
+def parse_text_file(path, parse, kind: str, expected: str, error: type[Exception]):
+    """``parse(text)`` of the UTF-8 text file ``path``: a file a user hands over (JSON, TOML), read without a traceback.
+
+    Parameters
+    ----------
+    path : path
+    parse : callable
+        ``json.loads``, ``tomllib.loads``: its own syntax errors pass through for the caller to word.
+    kind : str
+        The format's name in the messages (``"JSON"``).
+    expected : str
+        What the file should hold (``"a calibration document"``).
+    error : type
+        The error class raised (it takes the message).
+
+    Raises
+    ------
+    error
+        ``PATH: expected UTF-8 JSON text, found byte 0xe9 at offset 12``, or the
+        document nested too deeply for the parser (``[[[[...``).
+    OSError
+        If the file cannot be read.
+    """
+    with open(path, "rb") as f:
+        raw = f.read()
+    try:
+        return parse(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: expected UTF-8 {kind} text, found byte {raw[exc.start]:#04x} at offset {exc.start}") from None
+    except RecursionError:
+        raise error(f"{path}: expected {expected}, found {kind} nested too deeply to read") from None
 
 
 def readonly(value) -> np.ndarray:

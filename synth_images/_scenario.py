@@ -34,6 +34,7 @@ import numpy as np
 
 from calibration import Calibration, RigErrors, load_calibration, rig_calibration
 from microservo_data import scenario_path
+from pipeline._validation import parse_text_file
 from pipeline.errors import ScenarioError
 from synth_images._scene import Dust, Gripper, Illumination, Optics, Part, Platform, Scene, Sensor, Specular
 
@@ -598,13 +599,9 @@ def load_scenario(path, table: dict | None = None) -> Scenario:
     path = scenario_path(path)
     source = str(path)
     try:
-        doc = tomllib.loads(path.read_bytes().decode("utf-8")) if table is None else table
-    except UnicodeDecodeError as exc:
-        raise ScenarioError(f"{source}: expected UTF-8 TOML text, found byte {exc.object[exc.start]:#04x} at offset {exc.start}") from None
+        doc = parse_text_file(path, tomllib.loads, "TOML", "a scenario", ScenarioError) if table is None else table
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    except RecursionError:
-        raise ScenarioError(f"{source}: expected a scenario, found TOML nested too deeply to read") from None
     top = ScenarioTable(doc, "", source, tuple(SECTIONS))
     run = _run(top.sub("scenario", SECTIONS["scenario"]))
     calibration = _calibration(top.sub("calibration", SECTIONS["calibration"]), path.parent, run.image_size_px)

@@ -25,21 +25,16 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from pipeline._validation import parse_text_file
     from pipeline.collision import Cylinder, detect
     from pipeline.errors import InputError
 
     spec = {"a": {}, "b": {}}
     if args.pair:
-        with open(args.pair, "rb") as fh:
-            raw = fh.read()
         try:
-            loaded = json.loads(raw.decode("utf-8"))
-        except UnicodeDecodeError as exc:
-            raise InputError(f"{args.pair}: expected UTF-8 JSON text, found byte {raw[exc.start]:#04x} at offset {exc.start}") from None
+            loaded = parse_text_file(args.pair, json.loads, "JSON", "a pair of cylinders", InputError)
         except json.JSONDecodeError as exc:
             raise InputError(f"{args.pair}: expected JSON, got a syntax error at line {exc.lineno}: {exc.msg}") from None
-        except RecursionError:
-            raise InputError(f"{args.pair}: expected a pair of cylinders, found JSON nested too deeply to read") from None
         if not isinstance(loaded, dict):
             raise InputError(f"{args.pair}: expected an object with keys 'a' and 'b', got {type(loaded).__name__}")
         for name in ("a", "b"):

@@ -45,6 +45,7 @@ from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
+from google.protobuf.message import DecodeError
 from mcap_protobuf.decoder import DecoderFactory
 
 from pipeline.errors import (
@@ -209,6 +210,7 @@ class Run:
         start_ns = None if start_ns is None else start_ns + base
         end_ns = None if end_ns is None else end_ns + base
         last, seen = None, set()  # log time of the last message yielded, (channel, sequence) yielded at it
+        known: tuple = ()  # the summary's schemas and channels: a damaged chunk may hold a channel's only other definition
         if self.salvage is None:
             with open(self.path, "rb") as f:
                 reader = SeekingReader(f, validate_crcs=True)
@@ -221,7 +223,8 @@ class Run:
                     return
                 except (McapError, zstandard.ZstdError, struct.error, EOFError, ValueError) as exc:
                     self.problems.append(f"{self.path}: damaged chunk ({exc}); reading on past it record by record")
-        scan = _Scan(self.path)
+                    known = _summary_definitions(self.path)
+        scan = _Scan(self.path, *known)
         for schema, channel, message in scan.messages():
             if wanted is not None and channel.topic not in wanted:
                 continue
@@ -246,7 +249,7 @@ class Run:
         for schema, channel, message in self.raw_messages(topics, start_ns, end_ns):
             try:
                 value = self._decode(schema, channel, message)
-            except (MessageError, McapError, ValueError) as exc:
+            except (MessageError, McapError, ValueError, DecodeError) as exc:
                 self.problems.append(f"{self.path}: {channel.topic} at log time {message.log_time} ns skipped: {exc}")
                 continue
             yield LoggedMessage(channel.topic, message.log_time - base, value)
@@ -283,7 +286,10 @@ class Run:
         if name in MESSAGE_TYPES:
             record = MESSAGE_TYPES[name]
             return lambda data: record.from_json(json.loads(data), path=f"{channel.topic}")
-        protobuf = self._protobuf.decoder_for(channel.message_encoding, schema)
+        try:
+            protobuf = self._protobuf.decoder_for(channel.message_encoding, schema)
+        except (DecodeError, TypeError, KeyError) as exc:  # mcap_protobuf's errors for a descriptor set that does not load
+            raise UnknownSchemaError(self.path, f"topic {channel.topic!r}: schema {name!r} does not load (damaged?): {exc}") from None
         if name == "foxglove.RawImage":
             return lambda data: _image(protobuf(data))
         if name == "foxglove.CompressedImage":
@@ -410,6 +416,16 @@ def _open_complete(path: Path) -> Run | None:
         return None
 
 
+def _summary_definitions(path: Path) -> tuple[dict, dict]:
+    """A complete file's schemas and channels by id, from its summary (empty for a file without a valid one)."""
+    try:
+        with open(path, "rb") as f:
+            summary = SeekingReader(f).get_summary()
+    except (McapError, struct.error, ValueError, EOFError):
+        return {}, {}
+    return (summary.schemas, summary.channels) if summary is not None else ({}, {})
+
+
 def _topic_info(schema: Schema | None, channel: Channel, count: int) -> TopicInfo:
     if schema is None:
         return TopicInfo(channel.topic, "", "", channel.message_encoding, count)
@@ -446,18 +462,19 @@ class _Scan:
     many chunks were read, and :attr:`metadata` / :attr:`attachments` hold the
     records met on the way (:attr:`attachment_records` the whole records),
     :attr:`header` the file's header and :attr:`schemas` / :attr:`channels`
-    every definition read, by id.
+    every definition read, by id (starting from ``schemas`` and ``channels``
+    when given: a complete file's summary).
     """
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, schemas: dict | None = None, channels: dict | None = None):
         self.path = path
         self.stopped_at = 0
         self.reason = ""
         self.chunks = 0
         self.damaged: list[str] = []
         self.header: Header | None = None
-        self.schemas: dict[int, Schema] = {}
-        self.channels: dict[int, Channel] = {}
+        self.schemas: dict[int, Schema] = dict(schemas or {})
+        self.channels: dict[int, Channel] = dict(channels or {})
         self.metadata: dict[str, dict[str, str]] = {}
         self.attachments: dict[str, bytes] = {}
         self.attachment_records: list[Attachment] = []

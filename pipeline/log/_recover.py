@@ -25,7 +25,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 
 import pipeline
-from pipeline.log._reader import _Scan, open_run
+from pipeline.log._reader import _Scan, _summary_definitions, open_run
 
 __all__ = ["Recovery", "recover"]
 
@@ -92,7 +92,7 @@ def recover(path, out, *, overwrite: bool = False) -> Recovery:
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out}: exists; pass --force to replace it")
     partial = out.with_name(out.name + ".partial")
-    scan = _Scan(path)
+    scan = _Scan(path, *_summary_definitions(path))  # a complete file's channels, also those defined in a damaged chunk
     try:
         count = _write(scan, partial)
     except BaseException:

@@ -182,12 +182,14 @@ def _open_camera(root: Path, spec: str, option: str):
     path = root / spec
     if any(c in spec for c in "*?["):
         paths = [Path(p) for p in glob.glob(str(path), recursive=True)]
-        paths = sorted((p for p in paths if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES), key=lambda p: natural_key(str(p)))
+        # every entry with an image's name is a frame, an unreadable one too (a folder named 4.png): dropping it would pair
+        # every later frame of this camera with the other camera's next
+        paths = sorted((p for p in paths if p.suffix.lower() in IMAGE_SUFFIXES), key=lambda p: natural_key(str(p)))
         if not paths:
             raise SourceError(f"{root}: {label}: no image file matches; the folder holds:\n{folder_holdings(root)}")
         return _Files(paths, f"{spec} ({len(paths)} files)", named)
     if path.is_dir():
-        paths = sorted((p for p in path.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES), key=lambda p: natural_key(p.name))
+        paths = sorted((p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=lambda p: natural_key(p.name))
         if not paths:
             raise SourceError(f"{root}: {label}: no image files (PNG, TIFF, BMP, JPEG) in {path}; it holds:\n{folder_holdings(path)}")
         kinds = ", ".join(sorted({p.suffix.lower().lstrip(".").upper() for p in paths}))

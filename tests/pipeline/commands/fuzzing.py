@@ -10,9 +10,13 @@ table at the end of the session (docs/reliability.md quotes it).
 
 from __future__ import annotations
 
+import io
 from collections import Counter
+from pathlib import Path
 
+import cv2
 import numpy as np
+import tifffile
 
 #: (command, input class, outcome "exit 0" / "exit 2") -> runs.
 TRIED: Counter = Counter()
@@ -53,3 +57,66 @@ def bit_flipped(data: bytes, rng: np.random.Generator, flips: int = 1, start: in
 
 def random_bytes(rng: np.random.Generator, n: int = 300) -> bytes:
     return rng.integers(0, 256, int(rng.integers(1, n)), dtype=np.uint8).tobytes()
+
+
+def set_at(doc, dotted: str, value=None, delete: bool = False):
+    """``doc`` (a parsed JSON document) with the value at ``dotted`` (``"cameras.i.origin_px.1"``, ``"."`` the whole) replaced or deleted."""
+    if dotted == ".":
+        return value
+    *parents, last = dotted.split(".")
+    node = doc
+    for key in parents:
+        node = node[int(key) if isinstance(node, list) else key]
+    key = int(last) if isinstance(node, list) else last
+    if delete:
+        del node[key]
+    else:
+        node[key] = value
+    return doc
+
+
+IMAGE_DAMAGE = ["zero bytes", "truncated", "bit flips", "random bytes", "wrong size", "16-bit", "colour", "float32 TIFF", "int32 TIFF",
+                "2 pages", "1x1", "JPEG named .png", "directory"]  # fmt: skip
+# decoded and used: OpenCV converts these to grey 8/16-bit of the right size (of a multi-page TIFF, its first page)
+USABLE = {"16-bit", "colour", "JPEG named .png", "2 pages"}
+
+
+def damage_image(path: Path, how: str, rng: np.random.Generator) -> None:
+    """Replace the image file ``path`` by a damaged one."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    data = path.read_bytes()
+    if how == "zero bytes":
+        path.write_bytes(b"")
+    elif how == "truncated":
+        path.write_bytes(truncated(data, rng))
+    elif how == "bit flips":
+        path.write_bytes(bit_flipped(data, rng, flips=int(rng.integers(1, 20))))
+    elif how == "random bytes":
+        path.write_bytes(random_bytes(rng, 5000))
+    elif how == "wrong size":
+        cv2.imwrite(str(path), cv2.resize(image, (image.shape[1] // 2, image.shape[0])))
+    elif how == "16-bit":
+        cv2.imwrite(str(path), image.astype(np.uint16) * 257)
+    elif how == "colour":
+        cv2.imwrite(str(path), np.dstack([image] * 3))
+    elif how == "JPEG named .png":
+        path.write_bytes(cv2.imencode(".jpg", image)[1].tobytes())
+    elif how == "float32 TIFF":
+        buf = io.BytesIO()
+        tifffile.imwrite(buf, image.astype(np.float32) / 255)
+        path.write_bytes(buf.getvalue())
+    elif how == "int32 TIFF":
+        buf = io.BytesIO()
+        tifffile.imwrite(buf, image.astype(np.int32))
+        path.write_bytes(buf.getvalue())
+    elif how == "2 pages":
+        buf = io.BytesIO()
+        tifffile.imwrite(buf, np.stack([image, image]))
+        path.write_bytes(buf.getvalue())
+    elif how == "1x1":
+        cv2.imwrite(str(path), image[:1, :1])
+    elif how == "directory":
+        path.unlink()
+        path.mkdir()
+    else:
+        raise ValueError(how)

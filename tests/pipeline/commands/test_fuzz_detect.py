@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from .fuzzing import bit_flipped, outcome, random_bytes, truncated
+from .fuzzing import bit_flipped, outcome, random_bytes, set_at, truncated
 
 PAIR = {"a": {"end_center_um": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, -1.0], "diameter_um": 4000.0},
         "b": {"end_center_um": [3000.0, 0.0, 500.0], "axis": [0.0, 0.0, 1.0], "diameter_um": 5000.0}}  # fmt: skip
@@ -35,19 +35,7 @@ def detect(run_cli, doc_bytes: bytes, kind: str, *flags) -> int:
 @given(where=st.sampled_from(WHERE), value=JSON | st.sampled_from([0, -1.0, 1e-300, 1e300, 2**80, float("nan"), [1, 2], [0, 0, 0]]),
        delete=st.booleans())  # fmt: skip
 def test_any_pair_json(run_cli, where, value, delete):
-    doc = json.loads(json.dumps(PAIR))
-    if where == ".":
-        doc = value
-    else:
-        *parents, last = where.split(".")
-        node = doc
-        for k in parents:
-            node = node[int(k) if isinstance(node, list) else k]
-        key = int(last) if isinstance(node, list) else last
-        if delete:
-            del node[key]
-        else:
-            node[key] = value
+    doc = set_at(json.loads(json.dumps(PAIR)), where, value, delete)
     detect(run_cli, json.dumps(doc).encode(), "pair values")
 
 

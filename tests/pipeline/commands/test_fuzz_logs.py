@@ -61,42 +61,34 @@ def every_reader(run_cli, kind, log, tmp: Path, how: str, heavy: bool = False) -
             outcome("report", how, run_cli("report", log, "--out", tmp / "report"), log.name)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("kind", ["geometry", "process"])
-def test_cut_at_every_chunk_boundary_keeps_every_whole_chunk(run_cli, run_logs, kind):
+def check_cuts(run_cli, run_logs, kind: str, cuts: list[int], how: str) -> None:
+    """The log cut at each offset: export keeps every message of the chunks that end before the cut; every reader passes."""
     path = run_logs(kind)
     data = path.read_bytes()
     chunks = chunks_of(path)
-    topic = EXPORTED[kind]
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         cut = tmp / "cut.mcap"
-        for k, (start, end, _) in enumerate(chunks):
-            for at in (start, end, end + 1):  # before the chunk, right after it, one byte into the next record
-                cut.write_bytes(data[:at])
-                whole = sum(c.get(topic, 0) for s, e, c in chunks if e <= at)
-                rows = exported_rows(run_cli, kind, cut, tmp, "cut at a chunk boundary")
-                assert rows == (whole if whole else None), (k, at)
-                every_reader(run_cli, kind, cut, tmp, "cut at a chunk boundary", heavy=k % 10 == 5 and at == end)
+        for n, at in enumerate(cuts):
+            cut.write_bytes(data[:at])
+            whole = sum(c.get(EXPORTED[kind], 0) for _, end, c in chunks if end <= at)
+            assert exported_rows(run_cli, kind, cut, tmp, how) == (whole if whole else None), at
+            every_reader(run_cli, kind, cut, tmp, how, heavy=n % 25 == 1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["geometry", "process"])
+def test_cut_at_every_chunk_boundary_keeps_every_whole_chunk(run_cli, run_logs, kind):
+    # before each chunk, right after it, one byte into the next record
+    cuts = [at for start, end, _ in chunks_of(run_logs(kind)) for at in (start, end, end + 1)]
+    check_cuts(run_cli, run_logs, kind, cuts, "cut at a chunk boundary")
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("kind", ["geometry", "process"])
 def test_cut_at_random_bytes(run_cli, run_logs, kind):
-    path = run_logs(kind)
-    data = path.read_bytes()
-    chunks = chunks_of(path)
-    rng = np.random.default_rng(11)
-    with tempfile.TemporaryDirectory() as tmp:
-        tmp = Path(tmp)
-        cut = tmp / "cut.mcap"
-        for n in range(40):
-            at = int(rng.integers(0, len(data)))
-            cut.write_bytes(data[:at])
-            whole = sum(c.get(EXPORTED[kind], 0) for s, e, c in chunks if e <= at)
-            rows = exported_rows(run_cli, kind, cut, tmp, "cut at a random byte")
-            assert rows == (whole if whole else None), at
-            every_reader(run_cli, kind, cut, tmp, "cut at a random byte", heavy=n % 10 == 0)
+    size = run_logs(kind).stat().st_size
+    check_cuts(run_cli, run_logs, kind, [int(at) for at in np.random.default_rng(11).integers(0, size, 40)], "cut at a random byte")
 
 
 @pytest.mark.slow

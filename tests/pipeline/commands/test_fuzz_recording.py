@@ -7,22 +7,19 @@ messages (``process``), the new frames.csv (``import``).
 """
 
 import csv
-import io
 import json
 import shutil
 import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-import tifffile
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from pipeline.log import open_run
 
-from .fuzzing import bit_flipped, outcome, random_bytes, truncated
+from .fuzzing import IMAGE_DAMAGE, USABLE, bit_flipped, damage_image, outcome, random_bytes, set_at, truncated
 
 ROOT = Path(__file__).resolve().parents[3]
 SAMPLE = ROOT / "data" / "sample-recording"
@@ -169,16 +166,7 @@ def test_any_meta_json_keeps_every_frame(run_cli, pristine, damage):
         if where == "bytes":
             path.write_bytes(value)
         else:
-            doc = json.loads(path.read_text())
-            if where == ".":
-                doc = value
-            else:
-                *parents, last = where.split(".")
-                node = doc
-                for key in parents:
-                    node = node[key]
-                node[last] = value
-            path.write_text(json.dumps(doc))
+            path.write_text(json.dumps(set_at(json.loads(path.read_text()), where, value)))
         code, logged = process(run_cli, copy, "meta.json", "meta.json")
         assert code == 0  # meta.json is optional: a bad one is a warning
         assert logged == set(times_of(copy.rec))
@@ -197,17 +185,7 @@ NUMBERS = st.sampled_from([0, -1, 1e-300, 1e300, float("nan"), float("inf"), 2**
 def test_any_calibration_json(run_cli, pristine, where, value, delete):
     with Copy(pristine) as copy:
         path = copy.rec / "calibration.json"
-        doc = json.loads(path.read_text())
-        *parents, last = where.split(".")
-        node = doc
-        for key in parents:
-            node = node[int(key) if isinstance(node, list) else key]
-        key = int(last) if isinstance(node, list) else last
-        if delete:
-            del node[key]
-        else:
-            node[key] = value
-        path.write_text(json.dumps(doc))  # NaN and Infinity as Python's json writes them
+        path.write_text(json.dumps(set_at(json.loads(path.read_text()), where, value, delete)))  # NaN and Infinity as Python's json writes them
         code, logged = process(run_cli, copy, "calibration.json values", "calibration.json", "wrong_size", "no frame gave a pose")
         if code == 0:
             assert logged  # a calibration that still fits the images measures them
@@ -230,53 +208,6 @@ def test_any_calibration_json_bytes(run_cli, pristine, seed, how):
 
 
 # -- image files -------------------------------------------------------------------------------------------------------
-
-IMAGE_DAMAGE = ["zero bytes", "truncated", "bit flips", "random bytes", "wrong size", "16-bit", "colour", "float32 TIFF", "int32 TIFF",
-                "2 pages", "1x1", "JPEG named .png", "directory"]  # fmt: skip
-# decoded and used: OpenCV converts these to grey 8/16-bit of the right size (of a multi-page TIFF, its first page)
-USABLE = {"16-bit", "colour", "JPEG named .png", "2 pages"}
-
-
-def damage_image(path: Path, how: str, rng: np.random.Generator) -> None:
-    """Replace the image file ``path`` by a damaged one."""
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    data = path.read_bytes()
-    if how == "zero bytes":
-        path.write_bytes(b"")
-    elif how == "truncated":
-        path.write_bytes(truncated(data, rng))
-    elif how == "bit flips":
-        path.write_bytes(bit_flipped(data, rng, flips=int(rng.integers(1, 20))))
-    elif how == "random bytes":
-        path.write_bytes(random_bytes(rng, 5000))
-    elif how == "wrong size":
-        cv2.imwrite(str(path), cv2.resize(image, (image.shape[1] // 2, image.shape[0])))
-    elif how == "16-bit":
-        cv2.imwrite(str(path), image.astype(np.uint16) * 257)
-    elif how == "colour":
-        cv2.imwrite(str(path), np.dstack([image] * 3))
-    elif how == "JPEG named .png":
-        path.write_bytes(cv2.imencode(".jpg", image)[1].tobytes())
-    elif how == "float32 TIFF":
-        buf = io.BytesIO()
-        tifffile.imwrite(buf, image.astype(np.float32) / 255)
-        path.write_bytes(buf.getvalue())
-    elif how == "int32 TIFF":
-        buf = io.BytesIO()
-        tifffile.imwrite(buf, image.astype(np.int32))
-        path.write_bytes(buf.getvalue())
-    elif how == "2 pages":
-        buf = io.BytesIO()
-        tifffile.imwrite(buf, np.stack([image, image]))
-        path.write_bytes(buf.getvalue())
-    elif how == "1x1":
-        cv2.imwrite(str(path), image[:1, :1])
-    elif how == "directory":
-        path.unlink()
-        path.mkdir()
-    else:
-        raise ValueError(how)
-
 
 @pytest.mark.slow
 @FUZZ

@@ -20,7 +20,7 @@ from .fuzzing import bit_flipped, outcome, random_bytes, truncated
 
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIOS = ROOT / "data" / "scenarios"
-FUZZ = settings(max_examples=40, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=80, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 SMALL = st.one_of(
     st.sampled_from([0, 1, 2, -1, 3, 0.0, 0.5, -0.5, 1e-300, float("nan"), float("inf"), -float("inf"), True, False]),
     st.text(max_size=6),
@@ -93,23 +93,22 @@ def scenario_file(folder: Path, name: str, data) -> Path:
     return path
 
 
-@pytest.mark.slow
-@FUZZ
-@given(data=st.data())
-def test_render_any_scenario(run_cli, data):
-    with tempfile.TemporaryDirectory() as tmp:
-        path = scenario_file(Path(tmp), "sample.toml", data)
-        outcome("render", "scenario values", run_cli("render", path, "--out", Path(tmp) / "rec", "--quiet"), "mutated.toml")
+def servo_and_render(run_cli, path: Path, kind: str, commands=("servo", "render")) -> None:
+    """``servo --geometry-only`` (0.1 s) and ``render`` of the scenario ``path``, through the oracle."""
+    tmp = path.parent
+    argv = {"servo": ("servo", "--scenario", path, "--geometry-only", "--duration", "0.1", "--out", tmp / "run.mcap"),
+            "render": ("render", path, "--out", tmp / "rec")}  # fmt: skip
+    for command in commands:
+        outcome(command, kind, run_cli(*argv[command], "--quiet"), path.name)
 
 
 @pytest.mark.slow
 @FUZZ
-@given(data=st.data())
-def test_servo_any_scenario(run_cli, data):
+@given(data=st.data(), command=st.sampled_from(["servo", "render"]))
+def test_any_scenario_values(run_cli, data, command):
     with tempfile.TemporaryDirectory() as tmp:
-        path = scenario_file(Path(tmp), "paper-sim.toml", data)
-        result = run_cli("servo", "--scenario", path, "--geometry-only", "--duration", "0.1", "--out", Path(tmp) / "run.mcap", "--quiet")
-        outcome("servo", "scenario values", result, "mutated.toml")
+        path = scenario_file(Path(tmp), {"servo": "paper-sim.toml", "render": "sample.toml"}[command], data)
+        servo_and_render(run_cli, path, "scenario values", (command,))
 
 
 @pytest.mark.slow
@@ -124,6 +123,4 @@ def test_any_scenario_bytes(run_cli, seed, how):
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "mutated.toml"
         path.write_bytes(data)
-        result = run_cli("servo", "--scenario", path, "--geometry-only", "--duration", "0.1", "--out", Path(tmp) / "run.mcap", "--quiet")
-        outcome("servo", f"scenario bytes: {how}", result, "mutated.toml")
-        outcome("render", f"scenario bytes: {how}", run_cli("render", path, "--out", Path(tmp) / "rec", "--quiet"), "mutated.toml")
+        servo_and_render(run_cli, path, f"scenario bytes: {how}")

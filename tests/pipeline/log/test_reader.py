@@ -195,3 +195,35 @@ def test_damaged_chunk_in_a_complete_file_is_reported_and_read_past(full_log, tm
     assert len(read) == len(steps)
     assert any("damaged chunk" in p for p in run.problems)
     assert any(f"chunk record at byte {start} is damaged and was skipped" in p for p in run.problems)
+
+
+def test_a_damaged_first_chunk_of_a_complete_file_loses_only_its_messages(full_log, tmp_path):
+    path, steps = full_log
+    data = bytearray(path.read_bytes())
+    chunks = _chunk_ends(path)
+    data[(chunks[0][0] + chunks[0][1]) // 2] ^= 0xFF  # step 0's small messages: where their channels are first defined
+    bad = tmp_path / "first.mcap"
+    bad.write_bytes(bytes(data))
+    run = open_run(bad)
+    assert run.salvage is None
+    # the summary defines every channel: the later chunks' messages are all read
+    assert [m.message.frame for m in run.messages(["/truth"])] == [1, 2, 3, 4]
+    assert not any("its definition was in a damaged record" in p for p in run.problems)
+
+
+def test_a_protobuf_schema_that_does_not_load_is_named_and_the_rest_kept(tmp_path):
+    path = tmp_path / "schema.mcap"
+    truth = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        damaged = w.register_schema("foxglove.SceneUpdate", "protobuf", b"\x0a\x03abc\x12")  # a descriptor set cut short
+        poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
+        c_scene, c_truth = w.register_channel("/scene", "protobuf", damaged), w.register_channel("/truth", "json", poses)
+        for k in range(2):
+            w.add_message(c_scene, 10 + k, b"", 10 + k)
+            w.add_message(c_truth, 10 + k, json.dumps(truth.to_json() | {"t_ns": 10 + k, "frame": k}).encode(), 10 + k)
+        w.finish()
+    run = open_run(path)
+    assert [m.topic for m in run.messages()] == ["/truth", "/truth"]
+    assert len(run.problems) == 2 and all("topic '/scene': schema 'foxglove.SceneUpdate' does not load (damaged?)" in p for p in run.problems)

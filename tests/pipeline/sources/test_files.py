@@ -178,3 +178,15 @@ def test_a_folder_without_camera_paths_lists_what_it_holds(tmp_path, rendered):
         open_source(tmp_path, cam_i="left")
     with pytest.raises(SourceError, match="--topic-i name the topics of a ROS 2 bag"):
         open_source(tmp_path, topic_i="/left")
+
+
+@pytest.mark.parametrize("spec", ["left", "left/*.png"])
+def test_an_entry_with_an_image_name_that_is_no_image_keeps_the_pairs_aligned(tmp_path, rendered, spec):
+    root = write_folders(tmp_path, rendered)
+    (root / "left" / "img_4.png").unlink()
+    (root / "left" / "img_4.png").mkdir()  # a folder where a frame should be: still camera i's frame 3
+    with FilesSource(root, spec, "right", fps=20.0) as source:
+        frames = list(source.frames())
+    assert [f.status for f in frames] == ["ok"] * 3 + ["unreadable_image"] + ["ok"] * 4
+    assert "img_4.png" in frames[3].detail
+    assert all(np.array_equal(f.image_i, rendered.images["i"][k]) for k, f in enumerate(frames) if f.status == "ok")
