@@ -23,6 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import zstandard
 
 from pipeline.errors import SourceError
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_image_bytes, raw_to_grey
@@ -229,13 +230,18 @@ class BagSource(_PairedTopics):
 
         path = Path(path)
         self._reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        # rosbags takes metadata.yaml's fields as they come: a field of the wrong type fails later, in its own code
+        damaged = (AnyReaderError, ReaderError, OSError, ValueError, KeyError, TypeError, AttributeError)
         try:
             self._reader.open()
-        except (AnyReaderError, ReaderError, OSError, ValueError, KeyError) as exc:
-            raise SourceError(f"{path}: rosbags cannot open the bag: {exc}") from None
+        except damaged as exc:
+            raise SourceError(f"{path}: rosbags cannot open the bag: {' '.join(str(exc).split())}") from None  # YAML's errors span lines
         self._open = True
         try:
-            topics = {t: (info.msgtype or "?", info.msgcount, "cdr") for t, info in self._reader.topics.items()}
+            try:
+                topics = {t: (info.msgtype or "?", info.msgcount, "cdr") for t, info in self._reader.topics.items()}
+            except damaged as exc:
+                raise SourceError(f"{path}: rosbags cannot list the bag's topics (metadata.yaml damaged?): {exc}") from None
             self._setup(path, topics, topic_i, topic_j, calibration)
         except BaseException:
             self.close()
@@ -275,7 +281,7 @@ class McapSource(_PairedTopics):
 
         path = Path(path)
         self._file = open(path, "rb")
-        self._errors = (McapError, struct.error, ValueError, EOFError)
+        self._errors = (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError)
         self._factories = [Ros2Decoders(), ProtobufDecoders()]
         self._decoders: dict = {}
         try:

@@ -177,3 +177,31 @@ def test_a_truncated_or_foreign_mcap_file(tmp_path, rendered):
         frames = list(source.frames())
     good = [f for f in frames if f.status == "ok"]
     assert 2 <= len(good) < 8 and all(np.array_equal(f.image_i, rendered.images["i"][k]) for k, f in enumerate(good))
+
+
+
+def test_a_damaged_zstd_chunk_of_a_plain_mcap_file_ends_the_frames_before_it(tmp_path, rendered):
+    from .writers import write_layout
+
+    path, options, _ = write_layout("mcap-foxglove", tmp_path, rendered)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # inside the zstd-compressed chunk of the images
+    path.write_bytes(bytes(data))
+    with McapSource(path, options[1], options[3]) as source:  # was: zstandard's ZstdError out of frames()
+        frames = list(source.frames())
+    assert len([f for f in frames if f.status == "ok"]) < 8
+
+
+def test_a_damaged_metadata_yaml_is_one_line(tmp_path, rendered):
+    t = stamps(rendered)
+    bag = write_bag(tmp_path / "bag", StoragePlugin.SQLITE3, {topic: (Image.__msgtype__, [(s, ros_image(rendered.images[cam][0], s)) for s in t[:2]])
+                                                              for cam, topic in (("i", "/i"), ("j", "/j"))})  # fmt: skip
+    meta = bag / "metadata.yaml"
+    good = meta.read_text()
+    meta.write_text(good.replace("message_count: 2", "message_count: two"))  # rosbags sums the counts: a TypeError in it
+    with pytest.raises(SourceError, match=r"bag: rosbags cannot list the bag's topics \(metadata.yaml damaged\?\)"):
+        BagSource(bag, "/i", "/j")
+    meta.write_text(good + "\n  : [\n")
+    with pytest.raises(SourceError, match=r"bag: rosbags cannot open the bag: Could not load YAML") as info:
+        BagSource(bag, "/i", "/j")
+    assert "\n" not in str(info.value)
