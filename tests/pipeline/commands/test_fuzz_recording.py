@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from pipeline.log import open_run
 
-from .fuzzing import IMAGE_DAMAGE, USABLE, bit_flipped, damage_image, outcome, random_bytes, set_at, truncated
+from .fuzzing import IMAGE_DAMAGE, TRIED, USABLE, bit_flipped, damage_image, outcome, random_bytes, set_at, truncated
 
 ROOT = Path(__file__).resolve().parents[3]
 SAMPLE = ROOT / "data" / "sample-recording"
@@ -247,3 +247,50 @@ def test_import_keeps_the_frames_around_a_damaged_image(run_cli, pristine, how):
         got = times_of(out)
         assert set(times) - {times[2]} <= set(got)
         assert (times[2] in got) == (how in USABLE)
+
+
+@pytest.mark.slow
+def test_end_to_end_processes_give_one_line_or_statuses(run_cli_process, pristine, tmp_path):
+    """The real interpreter (what the in-process runs cannot show: its own traceback printing, the exit code of a crash)."""
+    with Copy(pristine) as copy:
+        damage_image(copy.rec / "cam_i" / "000001.png", "truncated", np.random.default_rng(1))
+        damage_image(copy.rec / "cam_j" / "000004.png", "float32 TIFF", np.random.default_rng(2))
+        result = run_cli_process("process", copy.rec, "--out", copy.dir / "run.mcap", "--quiet")
+        assert outcome("process", "end to end: image files", (result.returncode, result.stdout, result.stderr), copy.rec) == 0
+        assert "frames with a problem: 2" in result.stdout and "frame 4: corrupt_frame: " in result.stdout
+        # OpenCV's libpng prints its own complaint about the cut PNG ("libpng error: ...") on stderr: not ours to silence
+        (copy.rec / "calibration.json").write_bytes(b"\xcf" + (copy.rec / "calibration.json").read_bytes())
+        result = run_cli_process("process", copy.rec, "--out", copy.dir / "run2.mcap", "--quiet")
+        assert outcome("process", "end to end: calibration.json bytes", (result.returncode, result.stdout, result.stderr), "calibration.json") == 2
+        assert result.stderr.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_batch_over_damaged_recordings_keeps_every_usable_one(ray_cluster, run_cli, pristine, tmp_path):
+    """One damage per recording (seeded); batch's summary row says ok, or failed with a one-line error naming the source."""
+    rng = np.random.default_rng(5)
+    damages = {
+        "calibration-bytes": lambda rec: (rec / "calibration.json").write_bytes(random_bytes(rng)),
+        "calibration-not-utf8": lambda rec: (rec / "calibration.json").write_bytes(b"\xcf{}"),
+        "frames-header": lambda rec: (rec / "frames.csv").write_text("x,y\n"),
+        "frames-flipped": lambda rec: (rec / "frames.csv").write_bytes(bit_flipped((rec / "frames.csv").read_bytes(), rng, 4)),
+        "meta-nested": lambda rec: (rec / "meta.json").write_text("[" * 100_000),
+        "images": lambda rec: [damage_image(rec / "cam_i" / f"{k:06d}.png", IMAGE_DAMAGE[k], rng) for k in range(3)],
+        "untouched": lambda rec: None,
+    }
+    sources = []
+    for name, damage in damages.items():
+        shutil.copytree(pristine, tmp_path / name)
+        damage(tmp_path / name)
+        sources.append(tmp_path / name)
+    out = tmp_path / "out"
+    code, text, err = run_cli("batch", *sources, "--out", out, "--quiet")
+    assert outcome("batch", "damaged recordings", (code, text, err), "batch") == 0
+    with open(out / "summary.csv", newline="") as f:
+        rows = {r["name"]: r for r in csv.DictReader(f)}
+    for name in ("meta-nested", "images", "untouched"):  # a bad meta.json is a warning, bad images are frame statuses
+        assert rows[name]["status"] == "ok", rows[name]
+    for name in ("calibration-bytes", "calibration-not-utf8", "frames-header"):
+        assert rows[name]["status"] == "failed" and str(tmp_path / name) in rows[name]["error"] and "\n" not in rows[name]["error"]
+    assert rows["frames-flipped"]["status"] in ("ok", "failed")
+    TRIED[("batch", "damaged recordings (sources in one batch)", "per-source rows")] += len(sources)

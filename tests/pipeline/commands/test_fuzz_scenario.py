@@ -113,14 +113,16 @@ def test_any_scenario_values(run_cli, data, command):
 
 @pytest.mark.slow
 @settings(max_examples=30, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(seed=st.integers(0, 2**32 - 1), how=st.sampled_from(["truncate", "flip", "random bytes", "not utf-8", "nested", "zero bytes"]))
-def test_any_scenario_bytes(run_cli, seed, how):
+@given(seed=st.integers(0, 2**32 - 1), how=st.sampled_from(["truncate", "flip", "random bytes", "not utf-8", "nested", "zero bytes"]),
+       command=st.sampled_from(["servo", "render"]))  # fmt: skip
+def test_any_scenario_bytes(run_cli, seed, how, command):
     rng = np.random.default_rng(seed)
-    data = (SCENARIOS / "paper-sim.toml").read_bytes()
+    # render: the small sample (a flip in a comment leaves paper-sim's 3000 full-size frames to render)
+    data = (SCENARIOS / {"servo": "paper-sim.toml", "render": "sample.toml"}[command]).read_bytes()
     data = {"truncate": lambda: truncated(data, rng), "flip": lambda: bit_flipped(data, rng, flips=3), "random bytes": lambda: random_bytes(rng),
-            "not utf-8": lambda: data.replace(b"paper-sim", b"paper\xe9sim"), "nested": lambda: b"x = " + b"[" * 100_000,
+            "not utf-8": lambda: data.replace(b"[scenario]", b"[sc\xe9nario]"), "nested": lambda: b"x = " + b"[" * 100_000,
             "zero bytes": lambda: b""}[how]()  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "mutated.toml"
         path.write_bytes(data)
-        servo_and_render(run_cli, path, f"scenario bytes: {how}")
+        servo_and_render(run_cli, path, f"scenario bytes: {how}", (command,))
