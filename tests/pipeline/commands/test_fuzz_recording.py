@@ -294,3 +294,52 @@ def test_batch_over_damaged_recordings_keeps_every_usable_one(ray_cluster, run_c
         assert rows[name]["status"] == "failed" and str(tmp_path / name) in rows[name]["error"] and "\n" not in rows[name]["error"]
     assert rows["frames-flipped"]["status"] in ("ok", "failed")
     TRIED[("batch", "damaged recordings (sources in one batch)", "per-source rows")] += len(sources)
+
+
+CALIBRATE_DAMAGE = ["stage cell text", "stage row short", "t_ns text", "image zero bytes", "image wrong size", "image bit flips",
+                    "calibration.json bytes", "frames.csv bit flips", "stage csv junk"]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def calibration_recording(tmp_path_factory):
+    from .test_calibrate import recording
+
+    return recording(tmp_path_factory.mktemp("calibrate"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", CALIBRATE_DAMAGE)
+@pytest.mark.parametrize("seed", range(3))
+def test_calibrate_on_a_damaged_calibration_recording(run_cli, calibration_recording, how, seed):
+    """Two frames damaged (seeded): the fit uses the rest (exit 0) or says in one line why it cannot."""
+    rng = np.random.default_rng(seed)
+    with Copy(calibration_recording) as copy:
+        rows = list(csv.reader(open(copy.rec / "frames.csv", newline="")))
+        hit = sorted(int(k) + 1 for k in rng.choice(len(rows) - 1, 2, replace=False))
+        options = []
+        for k in hit:
+            if how == "stage cell text":
+                rows[k][3 + int(rng.integers(0, 3))] = "12,5 um"
+            elif how == "stage row short":
+                rows[k] = rows[k][:4]
+            elif how == "t_ns text":
+                rows[k][0] = "later"
+            elif how.startswith("image"):
+                damage_image(copy.rec / rows[k][1], {"image zero bytes": "zero bytes", "image wrong size": "wrong size",
+                                                     "image bit flips": "bit flips"}[how], rng)  # fmt: skip
+        write_rows(copy.rec / "frames.csv", rows)
+        if how == "calibration.json bytes":
+            (copy.rec / "calibration.json").write_bytes(random_bytes(rng))
+        elif how == "frames.csv bit flips":
+            (copy.rec / "frames.csv").write_bytes(bit_flipped((copy.rec / "frames.csv").read_bytes(), rng, 6))
+        elif how == "stage csv junk":
+            (copy.dir / "stage.csv").write_bytes(random_bytes(rng) if seed else b"frame,stage_x_um\n0,1\n")
+            options = ["--stage-csv", copy.dir / "stage.csv"]
+        result = run_cli("calibrate", copy.rec, *options, "--out", copy.dir / "fit.json")
+        code = outcome("calibrate", f"calibration recording: {how}", result, copy.rec, "calibration.json", "frames.csv", "stage.csv")
+        if code == 0:
+            from calibration import load_calibration
+
+            load_calibration(copy.dir / "fit.json")  # a complete, valid calibration was written
+        else:
+            assert not (copy.dir / "fit.json").exists()

@@ -65,15 +65,19 @@ def leaves(doc, prefix=()):
 
 
 def mutated(doc: dict, data) -> dict:
-    """``doc`` with one of: a value replaced, a key deleted, an unknown key added (drawn by hypothesis' ``data``)."""
+    """``doc`` with one of: a number scaled, a value replaced, a key deleted, an unknown key added (drawn by hypothesis' ``data``)."""
     paths = list(leaves(doc))
     path = data.draw(st.sampled_from(paths))
     *parents, last = path
     node = doc
     for k in parents:
         node = node[k]
-    how = data.draw(st.sampled_from(["replace", "delete", "add"]))
-    if how == "replace":
+    how = data.draw(st.sampled_from(["replace", "delete", "add", "scale"]))
+    value = node[last]
+    if how == "scale" and isinstance(value, (int, float)) and not isinstance(value, bool):  # a plausible other value: still runs
+        factor = data.draw(st.sampled_from([0.5, 0.9, 1.1, 2.0]))
+        node[last] = type(value)(round(value * factor)) if isinstance(value, int) else value * factor
+    elif how in ("replace", "scale"):
         node[last] = data.draw(VALUE)
     elif how == "delete":
         del node[last]
