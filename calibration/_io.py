@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 
 from calibration._camera import Calibration, Camera
+from microservo._validation import parse_text_file
 from microservo.errors import CalibrationError
 
 __all__ = ["load_calibration", "save_calibration", "calibration_from_dict", "calibration_to_dict"]
@@ -98,9 +99,8 @@ def load_calibration(path) -> Calibration:
         If the file cannot be read.
     """
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
     try:
-        doc = json.loads(text)
+        doc = parse_text_file(path, json.loads, "JSON", "a calibration document", CalibrationError)
     except json.JSONDecodeError as exc:
         raise CalibrationError(f"{path}: not valid JSON: {exc}") from None
     return calibration_from_dict(doc, str(path))

@@ -35,6 +35,7 @@ import numpy as np
 from calibration import Calibration, RigErrors, load_calibration, rig_calibration
 from microservo.errors import ScenarioError
 from microservo_data import scenario_path
+from microservo._validation import parse_text_file
 from synth_images._scene import Dust, Gripper, Illumination, Optics, Part, Platform, Scene, Sensor, Specular
 
 __all__ = ["RunSpec", "Waypoint", "Trajectory", "Output", "Scenario", "load_scenario", "minimum_jerk", "exposure_poses", "EXPOSURE_STEP_PX"]
@@ -596,7 +597,7 @@ def load_scenario(path, table: dict | None = None) -> Scenario:
     path = scenario_path(path)
     source = str(path)
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8")) if table is None else table
+        doc = parse_text_file(path, tomllib.loads, "TOML", "a scenario", ScenarioError) if table is None else table
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
     top = ScenarioTable(doc, "", source, tuple(SECTIONS))
