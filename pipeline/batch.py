@@ -68,7 +68,7 @@ OUTPUT_FILES = ("run.mcap", "poses.csv")
 SUMMARY_COLUMNS = (
     "source", "name", "status", "frames", "statuses_a", "statuses_b", "diameter_a_um", "diameter_b_um",
     "position_rms_a_um", "position_rms_b_um", "axis_rms_a_deg", "axis_rms_b_deg", "wall_s", "error",
-)  # fmt: skip
+)
 #: Characters that make a source a shell-style pattern, expanded by :func:`expand_sources`.
 _GLOB = set("*?[")
 
@@ -110,7 +110,7 @@ def process_arguments(source: str, out_dir: Path | str, process_argv: Sequence[s
     args = parser.parse_args([str(source), "--out", out, "--csv", csv_path, "--force", "--quiet", *process_argv])
     if (args.out, args.csv) != (out, csv_path):
         raise ValueError(f"process options {' '.join(process_argv)}: batch writes run.mcap and poses.csv itself "
-                         "(DIR/NAME/); leave out --out and --csv")  # fmt: skip
+                         "(DIR/NAME/); leave out --out and --csv")
     return args
 
 
@@ -270,7 +270,7 @@ def completed_row(folder: Path, digest: str | None) -> dict | None:
         record = json.loads((folder / "result.json").read_text())
         sizes = record["sizes"]
         complete = (digest is not None and record["digest"] == digest and record["row"]["status"] == "ok"
-                    and set(sizes) == set(OUTPUT_FILES) and all((folder / n).stat().st_size == sizes[n] for n in sizes))  # fmt: skip
+                    and set(sizes) == set(OUTPUT_FILES) and all((folder / n).stat().st_size == sizes[n] for n in sizes))
     except (OSError, ValueError, KeyError, TypeError):
         return None
     return record["row"] if complete else None

@@ -48,7 +48,17 @@ from microservo._validation import check_nonnegative, check_positive, check_vect
 from pipeline.messages import BodyState, ControlMessage
 from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis, tilt_rate_to_omega
 
-__all__ = ["MODES", "HOLD_REASONS", "ControlConfig", "ControlParams", "ControlCommand", "ControlStage", "control_step", "detach_direction", "hold_reason"]
+__all__ = [
+    "MODES",
+    "HOLD_REASONS",
+    "ControlConfig",
+    "ControlParams",
+    "ControlCommand",
+    "ControlStage",
+    "control_step",
+    "detach_direction",
+    "hold_reason",
+]
 
 MODES = ("detach", "naive", "avoid")
 
@@ -315,10 +325,20 @@ class ControlStage:
             zero = np.zeros(5)
             state = BodyState(b.end_center_um, b.axis) if b.end_center_um is not None and b.axis is not None else self._desired_body
             return ControlMessage(
-                step.t_ns, step.frame, "hold", state, self._desired_body,
+                step.t_ns,
+                step.frame,
+                "hold",
+                state,
+                self._desired_body,
                 BodyState(np.subtract(state.end_center_um, self._desired_body.end_center_um), np.subtract(state.axis, self._desired_body.axis)),
-                zero[:3], zero[:3], zero[:3], False, u_tilt_rad_s=zero[3:], barrier_active=False, hold_reason=reason,
-            )  # fmt: skip
+                zero[:3],
+                zero[:3],
+                zero[:3],
+                False,
+                u_tilt_rad_s=zero[3:],
+                barrier_active=False,
+                hold_reason=reason,
+            )
         tilt = tilt_from_axis(b.axis)
         x = np.concatenate([b.end_center_um, tilt])
         # a pose without rates (not from the tracker) counts as at rest
@@ -332,11 +352,19 @@ class ControlStage:
             cmd = dataclasses.replace(cmd, mode="invalid_command", u_a=zero, u_d=zero, u=zero, detach_active=False)
         state = _body(cmd.state)
         return ControlMessage(
-            step.t_ns, step.frame, cmd.mode,
-            state, self._desired_body, BodyState(cmd.error[:3], np.subtract(state.axis, self._desired_body.axis)),
-            cmd.u_a[:3], cmd.u_d[:3], cmd.u[:3], cmd.detach_active,
-            u_tilt_rad_s=cmd.u[3:], barrier_active=cmd.barrier_active,
-        )  # fmt: skip
+            step.t_ns,
+            step.frame,
+            cmd.mode,
+            state,
+            self._desired_body,
+            BodyState(cmd.error[:3], np.subtract(state.axis, self._desired_body.axis)),
+            cmd.u_a[:3],
+            cmd.u_d[:3],
+            cmd.u[:3],
+            cmd.detach_active,
+            u_tilt_rad_s=cmd.u[3:],
+            barrier_active=cmd.barrier_active,
+        )
 
 
 def _tilt_rate(tilt: np.ndarray, axis_rate: np.ndarray) -> np.ndarray:

@@ -98,12 +98,12 @@ def connect(address: str | None = None, *, workers: int | None = None) -> Iterat
     if address is None:
         # "local": a new cluster, never one that `ray start` left running on this machine
         ray.init(address="local", num_cpus=workers or os.cpu_count() or 1, _node_ip_address="127.0.0.1",
-                 include_dashboard=False, log_to_driver=False, configure_logging=False)  # fmt: skip
+                 include_dashboard=False, log_to_driver=False, configure_logging=False)
     else:
         staging = tempfile.TemporaryDirectory(prefix="microservo-ship-")
         try:
             ray.init(address=address, runtime_env={"py_modules": _shipped(Path(staging.name)), "excludes": _EXCLUDES},
-                     include_dashboard=False, log_to_driver=False, configure_logging=False)  # fmt: skip
+                     include_dashboard=False, log_to_driver=False, configure_logging=False)
         except (ConnectionError, RuntimeError, ValueError) as exc:
             staging.cleanup()
             raise ConnectionError(f"--address {address}: cannot join the Ray cluster: {exc}") from None
@@ -136,7 +136,7 @@ def _check_reachable(address: str) -> None:
 
     if address.startswith("ray://"):
         raise ValueError(f"--address {address}: Ray Client addresses are not supported; run the command on a node of the "
-                         "cluster with the head's HOST:PORT")  # fmt: skip
+                         "cluster with the head's HOST:PORT")
     host, _, port = address.rpartition(":")
     if not host or not port.isdigit():
         raise ValueError(f"--address: expected HOST:PORT (the head's GCS address, e.g. 10.0.0.5:6379), got {address!r}")

@@ -240,7 +240,7 @@ STAGES: tuple[Stage, ...] = (
           ("/collision",), params="pipeline.loop:CollisionParams", factory=_pure(collision_stage)),
     Stage("control", "PD attraction + detach force (+ safety filter)", ("/pose/filtered", "/collision"), ("/control",),
           params="pipeline.control:ControlParams", factory=_lazy("pipeline.control:ControlStage")),
-)  # fmt: skip
+)
 
 #: Every node, in the order a step runs them.
 GRAPH: tuple[Stage, ...] = (SOURCE, *STAGES, PLANT)

@@ -412,7 +412,7 @@ class CollisionMessage(Record):
             t_ns=t_ns, frame=frame, status=status, case=None, contact=None, clearance_um=None,
             contact_point_um=None, normal=None, witness_a_um=None, witness_b_um=None, feature_a=None, feature_b=None,
             params=dict.fromkeys(PARAM_NAMES),
-        )  # fmt: skip
+        )
 
 
 # ---------------------------------------------------------------------------
@@ -717,7 +717,7 @@ def _schema(tp) -> dict:
         if nullable:
             item["description"] = "absent when it has no value"
         return {"type": "object", "properties": {name: dict(item) for name in meta.names},
-                "required": [] if nullable else list(meta.names)}  # fmt: skip
+                "required": [] if nullable else list(meta.names)}
     if typing.get_origin(tp) is tuple:
         return {"type": "array", "items": _schema(typing.get_args(tp)[0])}
     if isinstance(tp, type) and issubclass(tp, Record):

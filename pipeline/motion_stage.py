@@ -110,7 +110,7 @@ def axis_jacobian(tilt_rad) -> np.ndarray:
         [-math.sin(tx) * math.sin(ty), math.cos(tx) * math.cos(ty)],
         [-math.cos(tx), 0.0],
         [-math.sin(tx) * math.cos(ty), -math.cos(tx) * math.sin(ty)],
-    ])  # fmt: skip
+    ])
 
 
 def tilt_from_axis(axis) -> np.ndarray:
@@ -360,7 +360,9 @@ class SyntheticStage:
 
 
 class MotionStageStep:
-    """The plant's step function (node ``plant`` of :data:`pipeline.loop.GRAPH`): sends ``/control``'s command to a :class:`StageDriver`, through its protocol only.
+    """The plant's step function (node ``plant`` of :data:`pipeline.loop.GRAPH`).
+
+    Sends ``/control``'s command to a :class:`StageDriver`, through its protocol only.
 
     Writes ``/stage``: ``commanded`` is what the driver accepted (the pose
     when it accepted it, and the velocity it will move at until the next

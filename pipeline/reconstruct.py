@@ -332,7 +332,7 @@ def calibration_param(doc, stage: str):
     """
     if not doc:
         raise InputError(f"config[{stage!r}]['calibration']: expected calibration.json's content, got nothing "
-                         "(a run on images needs the calibration in its configuration)")  # fmt: skip
+                         "(a run on images needs the calibration in its configuration)")
     return calibration_from_dict(doc, f"config[{stage!r}]['calibration']")
 
 
@@ -360,5 +360,5 @@ class ReconstructStage:
             name: reconstruct_object(self._calibration, fi.objects[name], fj.objects[name], diameter_um=self._known[name],
                                      **self._options)
             for name in OBJECTS
-        }  # fmt: skip
+        }
         return PosesMessage(step.t_ns, step.frame, objects)

@@ -337,14 +337,24 @@ class RecordingSource(ClosingSource):
         bits = (rec.meta or {}).get("bit_depth")  # one for both cameras (a render), or per camera (an import)
         bits = bits if isinstance(bits, dict) else dict.fromkeys("ij", bits)
         cameras = {
-            cam: CameraDescription(f"cam_{cam}/ ({len(rec.frames)} rows of frames.csv)", len(rec.frames), b if isinstance(b := bits.get(cam), int) else None)
+            cam: CameraDescription(
+                f"cam_{cam}/ ({len(rec.frames)} rows of frames.csv)", len(rec.frames), b if isinstance(b := bits.get(cam), int) else None
+            )
             for cam in ("i", "j")
         }
         return SourceDescription(
-            "recording", str(rec.root), cameras, "frames.csv t_ns", interval, len(rec.frames),
-            calibration=rec.calibration, diameters_um={n: d for n in ("a", "b") if (d := rec.diameter_um(n))},
-            truth=rec.truth, has_stage=rec.has_stage, warnings=rec.warnings,
-        )  # fmt: skip
+            "recording",
+            str(rec.root),
+            cameras,
+            "frames.csv t_ns",
+            interval,
+            len(rec.frames),
+            calibration=rec.calibration,
+            diameters_um={n: d for n in ("a", "b") if (d := rec.diameter_um(n))},
+            truth=rec.truth,
+            has_stage=rec.has_stage,
+            warnings=rec.warnings,
+        )
 
     def frames(self) -> Iterator[Frame]:
         return decode_ahead(self.recording.frames, lambda entry: read_frame(self.recording, entry), self.workers)

@@ -95,7 +95,7 @@ def contact_events(series: RunSeries) -> list[ContactEvent]:
             end += 1
         push = slice(k, min(end + 1, len(hit)))
         events.append(ContactEvent(float(series.t_s[k]), end - k, float(-series.clearance_true_um[k:end].min()),
-                                   float(ud[push].max()), int(series.detach_active[push].sum())))  # fmt: skip
+                                   float(ud[push].max()), int(series.detach_active[push].sum())))
         k = end
     return events
 
@@ -132,7 +132,7 @@ def read_series(path) -> RunSeries:
                 ctl.u_a if ctl is not None else nan3, ctl.u_d if ctl is not None else nan3,
                 bool(ctl.detach_active) if ctl is not None else False,
             )
-        )  # fmt: skip
+        )
     if not rows:
         raise MissingTopicError(run.path, "has no step with /truth")
     cols = list(zip(*rows))
@@ -143,7 +143,7 @@ def read_series(path) -> RunSeries:
         clearance_est_um=arr[7], clearance_true_um=arr[8], contact_true=arr[9].astype(bool),
         contact_point_um=arr[10], u_a=arr[11], u_d=arr[12], detach_active=arr[13].astype(bool),
         desired_um=desired, desired_axis=desired_axis / np.linalg.norm(desired_axis), summary=monitor.summary,
-    )  # fmt: skip
+    )
 
 
 def draw_trajectory(ax, s: RunSeries, title: str = "b's end centre seen from the top") -> None:

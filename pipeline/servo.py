@@ -453,7 +453,7 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
             avoid_margin_um=sv.number("avoid_margin_um", lo=0.0, default=control_defaults.avoid_margin_um, required=False),
             avoid_rate_per_s=sv.number("avoid_rate_per_s", lo=0.0, lo_open=True, hi=render.run.frame_rate_hz,  # alpha dt <= 1
                                        default=control_defaults.avoid_rate_per_s, required=False),
-        )  # fmt: skip
+        )
         travel = st.raw("travel_um", "an array of 3 [min, max] pairs (µm)", default=stage_defaults.travel_um.tolist(), required=False)
         limits = StageLimits(
             max_speed_um_s=st.number("max_speed_um_s", lo=0.0, lo_open=True, default=stage_defaults.max_speed_um_s, required=False),
@@ -464,7 +464,7 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
             resolution_um=st.number("resolution_um", lo=0.0, lo_open=True, default=stage_defaults.resolution_um, required=False),
             resolution_rad=math.radians(st.number("resolution_deg", lo=0.0, lo_open=True,
                                                   default=math.degrees(stage_defaults.resolution_rad), required=False)),
-        )  # fmt: skip
+        )
     except ScenarioError:
         raise  # names the file and the field already
     except ValueError as exc:
@@ -473,7 +473,7 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
     clipped = [key for key in ("max_speed_um_s", "max_tilt_rate_deg_s") if st.has(key)]
     if plant == "force" and clipped:
         raise ScenarioError(f"{source}: stage.{clipped[0]}: a force-driven plant (stage.plant = 'force') has no speed limit; "
-                            "use plant = 'velocity' for a stage whose speed limits clip the command")  # fmt: skip
+                            "use plant = 'velocity' for a stage whose speed limits clip the command")
     disturbance = st.number("disturbance_um_s", lo=0.0, default=ServoScenario.stage_disturbance_um_s, required=False)
     dropouts = sv.raw("dropouts_s", "an array of [start, end] times (s)", default=[], required=False)
     if not isinstance(dropouts, list) or any(
@@ -497,7 +497,7 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
         track=dataclasses.replace(
             track_defaults, dt_s=dt_s, max_coast_steps=hold_steps, driven="command",
             driven_accel_um_s2=max(track_defaults.driven_accel_um_s2, disturbance / dt_s),
-        ),  # fmt: skip
+        ),
         limits=limits,
         stage_plant=plant,
         stage_lag_s=lag_s,

@@ -63,7 +63,7 @@ DISTRIBUTIONS = ("box", "choice", "cone")
 _VARY = re.compile(r"^\s*([A-Za-z_][\w]*(?:\.[A-Za-z_][\w]*)+)\s*=\s*([a-z]+)\s*\((.*)\)\s*$", re.S)
 #: Outcomes of a run, in the plots' order, with their colours.
 OUTCOMES = {"converged, no contact": "tab:green", "converged after contact": "tab:orange",
-            "not converged": "tab:red", "error": "black"}  # fmt: skip
+            "not converged": "tab:red", "error": "black"}
 
 
 @dataclass(frozen=True)
@@ -105,7 +105,7 @@ def parse_vary(text: str) -> Vary:
     where = f"--vary {text!r}"
     if m is None:
         raise ValueError(f"{where}: expected PATH=DIST(ARGS) with a dotted PATH (objects.b.end_center_um) "
-                         f"and DIST one of {', '.join(DISTRIBUTIONS)}")  # fmt: skip
+                         f"and DIST one of {', '.join(DISTRIBUTIONS)}")
     path, kind, inner = m.groups()
     if kind not in DISTRIBUTIONS:
         raise ValueError(f"{where}: expected a distribution among {', '.join(DISTRIBUTIONS)}, got {kind!r}")
@@ -192,7 +192,7 @@ def _cell(value) -> str:
 
 
 def run_sample(source: str, table: dict, varies: Sequence[Vary], seed: int, sample: int, mode: str, rendered: bool = False,
-               keep_log: bool = False) -> tuple[dict, bytes | None]:  # fmt: skip
+               keep_log: bool = False) -> tuple[dict, bytes | None]:
     """One run of the sweep: ``(row, log)``; ``row`` maps :func:`run_columns` to strings, ``log`` the run log's bytes with ``keep_log``.
 
     A run that raises a scenario or input error fills ``error`` (other
@@ -214,7 +214,7 @@ def run_sample(source: str, table: dict, varies: Sequence[Vary], seed: int, samp
         with tempfile.TemporaryDirectory(prefix="microservo-sweep-") as tmp:
             path = Path(tmp) / "run.mcap"
             summary = run_servo(scenario, path, render=render if rendered else None, progress=False,
-                                config_extra={"scenario": source, "loop": "rendered" if rendered else "geometry-only"})  # fmt: skip
+                                config_extra={"scenario": source, "loop": "rendered" if rendered else "geometry-only"})
             log = path.read_bytes() if keep_log else None
         fields = {f.name: getattr(summary, f.name) for f in dataclasses.fields(summary) if f.name not in _NOT_IN_RUNS}
         row |= {"converged": _cell(summary.converged_at_s is not None)} | {k: _cell(v) for k, v in fields.items()}
@@ -286,7 +286,7 @@ def write_report(out_dir: Path, rows: Sequence[dict], modes: Sequence[str], titl
     x = np.arange(len(modes))
     rate = [c / n if n else 0 for _, n, c, *_ in table]
     ax.bar(x - 0.2, rate, 0.4, label="converged", color="tab:blue",
-           yerr=[[r - t[4] for r, t in zip(rate, table)], [t[5] - r for r, t in zip(rate, table)]], capsize=4)  # fmt: skip
+           yerr=[[r - t[4] for r, t in zip(rate, table)], [t[5] - r for r, t in zip(rate, table)]], capsize=4)
     ax.bar(x + 0.2, [t[3] / t[1] if t[1] else 0 for t in table], 0.4, label="converged without contact", color="tab:green")
     ax.set_xticks(x, [f"{m}\n(n={t[1]})" for m, t in zip(modes, table)])
     ax.set_ylim(0, 1.3)
@@ -302,7 +302,7 @@ def write_report(out_dir: Path, rows: Sequence[dict], modes: Sequence[str], titl
         ("convergence.png", "converged_at_s", "time to converge (s), runs that converged", lambda r: r.get("converged") == "true"),
         ("penetration.png", "max_penetration_um", "maximum penetration (µm), runs that touched a",
          lambda r: r.get("contact_events") not in ("0", "", None)),
-    ):  # fmt: skip
+    ):
         fig, ax = plt.subplots(figsize=(6, 3.6))
         values = {m: [float(r[column]) for r in by_mode[m] if keep(r) and r.get(column)] for m in modes}
         every = [v for vs in values.values() for v in vs]
@@ -343,7 +343,7 @@ def write_report(out_dir: Path, rows: Sequence[dict], modes: Sequence[str], titl
         rate_s = f"{c / n:.3f}" if n else "-"
         lines.append(f"  {m:8} {n:6d} {c:10d} {rate_s:>7} {f'[{lo:.3f}, {hi:.3f}]':>15} {clean:11d} {errors:7d}")
         rows_html.append(f"<tr><td>{html.escape(m)}</td><td>{n}</td><td>{c}</td><td>{rate_s}</td>"
-                         f"<td>[{lo:.3f}, {hi:.3f}]</td><td>{clean}</td><td>{errors}</td></tr>")  # fmt: skip
+                         f"<td>[{lo:.3f}, {hi:.3f}]</td><td>{clean}</td><td>{errors}</td></tr>")
     page = f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>microservo sweep</title>
 <style>body{{font-family:sans-serif}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:2px 8px}}</style>

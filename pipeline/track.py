@@ -170,7 +170,7 @@ class TrackConfig:
         for name in ("dt_s", "accel_um_s2", "axis_accel_per_s2", "jerk_um_s3", "axis_jerk_per_s3", "fast_jerk_um_s3",
                      "fast_axis_jerk_per_s3", "driven_accel_um_s2", "driven_axis_accel_per_s2", "stage_noise_um", "axis_floor",
                      "start_velocity_std_um_s", "start_accel_std_um_s2", "start_axis_rate_std_per_s",
-                     "start_axis_accel_std_per_s2"):  # fmt: skip
+                     "start_axis_accel_std_per_s2"):
             check_positive(getattr(self, name), name)
         if not self.stage_lag_s >= 0:
             raise ValueError(f"stage_lag_s: expected a number >= 0, got {self.stage_lag_s}")
@@ -405,7 +405,7 @@ def imm_models(config: TrackConfig) -> list[tuple[np.ndarray, np.ndarray]]:
         (_blocks((cv, 3), (cv, 3)), _blocks((q_cv, 3), (q_cv_axis, 3))),
         *((_blocks((ca, 3), (ca, 3)), _blocks((jerk**2 * _white_noise(dt, 3), 3), (axis_jerk**2 * _white_noise(dt, 3), 3)))
           for jerk, axis_jerk in ((config.jerk_um_s3, config.axis_jerk_per_s3), (config.fast_jerk_um_s3, config.fast_axis_jerk_per_s3))),
-    ]  # fmt: skip
+    ]
 
 
 class Tracker:
@@ -721,7 +721,7 @@ def smooth(tracker: Tracker) -> list[TrackEstimate]:
         if tracker.driven:
             f = tracker.models[0][0]
             xs, ps = _rts(np.array([h[0] for h in part]), np.array([h[1] for h in part]), f,
-                          np.array([h[5] for h in part]), np.array([h[2] for h in part]))  # fmt: skip
+                          np.array([h[5] for h in part]), np.array([h[2] for h in part]))
         else:
             backward = tracker.backward_priors([h[3] for h in part])
             fused = [_fuse((h[0], h[1]), b) for h, b in zip(part, backward)]
@@ -742,7 +742,7 @@ def _with_axis(position: TrackEstimate | None, axis: TrackEstimate | None) -> Tr
 def _pose_of(est: TrackEstimate, diameter_um: float | None, status: str) -> ObjectPose:
     """The pose message of an estimate (end centre, axis, their covariance, the rates)."""
     return ObjectPose(est.end_center_um, est.axis, diameter_um, status, est.cov.ravel(),
-                      velocity_um_s=est.velocity_um_s, axis_rate_per_s=est.axis_rate_per_s)  # fmt: skip
+                      velocity_um_s=est.velocity_um_s, axis_rate_per_s=est.axis_rate_per_s)
 
 
 class TrackStage:
@@ -768,7 +768,7 @@ class TrackStage:
         self.config = config
         self.keep_history = keep_history
         self.trackers = {"a": Tracker(config, keep_history=keep_history),
-                         "b": Tracker(config, driven=True, keep_history=keep_history)}  # fmt: skip
+                         "b": Tracker(config, driven=True, keep_history=keep_history)}
         # the recorded stage positions give b's end centre only: its axis comes from the images alone (the IMM)
         self._axis_b = Tracker(config, keep_history=keep_history) if config.driven == "stage_position" else None
         self._steps: list[tuple[int, int, dict]] = []  # (t_ns, frame, {name: (history entry or None, diameter)})

@@ -165,7 +165,8 @@ def pack(
     th = math.atan2(a * t2, b * t1) + math.pi + _ARC_OFFSETS
     p[K.SAMP : K.SAMP + 2 * K._NSAMP] = np.stack([np.cos(th), np.sin(th)], axis=1).ravel()
     # rows of the rectangle lam in [-ht - band, length + ht + band], |mu| <= wh + band
-    ys = [o.end_px[1] + lam * o.t[1] + mu * o.n[1] for lam in (-ht - band, length + ht + band) for mu in (-o.half_width_px - band, o.half_width_px + band)]
+    lams, mus = (-ht - band, length + ht + band), (-o.half_width_px - band, o.half_width_px + band)
+    ys = [o.end_px[1] + lam * o.t[1] + mu * o.n[1] for lam in lams for mu in mus]
     p[K.ROW0], p[K.ROW1] = max(math.floor(min(ys)), 0), min(math.ceil(max(ys)), h - 1)
     if p[K.ROW1] < p[K.ROW0]:
         return None

@@ -785,7 +785,7 @@ def render_view(out, shapes, tab, zfield, src_rows, col_offs, flips, vu, vv, bla
 
 @numba.njit(cache=True, nogil=True)
 def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain,
-                      max_dn):  # fmt: skip
+                      max_dn):
     """Render one view with an uneven light, specular stripes and an exposure of several instants.
 
     Parameters

@@ -37,11 +37,11 @@ TRUTH_VIEWS_HEADER = [
     "t_ns", "camera", "object", "end_u_px", "end_v_px", "axis_u", "axis_v", "phi_rad", "diameter_px",
     "limb_left_a", "limb_left_b", "limb_left_c", "limb_right_a", "limb_right_b", "limb_right_c",
     "sigma_px", "in_view", "end_in_view", "end_blocked_by", "blocked_by", "visible_fraction",
-]  # fmt: skip
+]
 #: zlib level 1, run-length matching, every row filtered against the one above: lossless like any PNG, about 3x
 #: faster to write than level 3 with the default adaptive filters and 12-15 % smaller (docs/speed.md)
 _PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
-               cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]  # fmt: skip
+               cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
 
 
 def _num(x) -> str:

@@ -149,7 +149,9 @@ def _dust_shapes(dust: Dust | None, camera: str, size: tuple[int, int]) -> np.nd
     opac = rng.uniform(*dust.opacity, dust.count)
     rows = []
     for c, r, o in zip(centers, radii, opac):
-        p = pack(disk_outline(c, r), opacity=o, sigma0_px=dust.sigma_px, defocus_px_per_um=0.0, depth0_um=0.0, depth_per_px_um=0.0, image_size_px=size)
+        p = pack(
+            disk_outline(c, r), opacity=o, sigma0_px=dust.sigma_px, defocus_px_per_um=0.0, depth0_um=0.0, depth_per_px_um=0.0, image_size_px=size
+        )
         if p is not None:
             rows.append(p)
     out = np.array(rows).reshape(len(rows), K.NPARAM)
@@ -291,8 +293,9 @@ def _harsh_view_shapes(scene: Scene, camera: str):
             p = _body_shape(cam, optics, focus, bodies[name])[1]
             rows.append(_NO_SHAPE if p is None else p)
             spec = optics.specular
-            lines.append(_stripe(cam, optics, focus, bodies[name], spec) if spec is not None and name in _METAL and p is not None
-                         else np.zeros(K.NSTRIPE))  # fmt: skip
+            lines.append(
+                _stripe(cam, optics, focus, bodies[name], spec) if spec is not None and name in _METAL and p is not None else np.zeros(K.NSTRIPE)
+            )
         shapes.append(np.array(rows).reshape(len(rows), K.NPARAM))
         stripes.append(np.array(lines).reshape(len(lines), K.NSTRIPE))
     return outlines, np.ascontiguousarray(shapes), np.ascontiguousarray(stripes), dust
@@ -340,8 +343,20 @@ def render_pair(scene: Scene, rng) -> RenderedPair:
             outlines, shapes, stripes, dust = _harsh_view_shapes(scene, camera)
             lamp = scene.lamp[CAMERAS.index(camera)]
             kernel = K.render_view_harsh
-            args = (out, shapes, stripes, dust, field, _TABLES, *noise, black, s0 * lamp, read_var * NOISE_SCALE**2,
-                    gain * NOISE_SCALE**2, float(max_dn))  # fmt: skip
+            args = (
+                out,
+                shapes,
+                stripes,
+                dust,
+                field,
+                _TABLES,
+                *noise,
+                black,
+                s0 * lamp,
+                read_var * NOISE_SCALE**2,
+                gain * NOISE_SCALE**2,
+                float(max_dn),
+            )
         else:
             outlines, shapes = _view_shapes(scene, camera)
             kernel = K.render_view

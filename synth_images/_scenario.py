@@ -33,9 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from calibration import Calibration, RigErrors, load_calibration, rig_calibration
+from microservo._validation import parse_text_file
 from microservo.errors import ScenarioError
 from microservo_data import scenario_path
-from microservo._validation import parse_text_file
 from synth_images._scene import Dust, Gripper, Illumination, Optics, Part, Platform, Scene, Sensor, Specular
 
 __all__ = ["RunSpec", "Waypoint", "Trajectory", "Output", "Scenario", "load_scenario", "minimum_jerk", "exposure_poses", "EXPOSURE_STEP_PX"]
@@ -282,7 +282,7 @@ def exposure_poses(b_at: Callable[[float], Part], t_s: float, exposure_s: float,
         for cam in calibration.cameras.values()
         for q0, q1 in ((ends[0].end_center_um + s * ends[0].length_um * ends[0].axis,
                         ends[1].end_center_um + s * ends[1].length_um * ends[1].axis) for s in (0.0, 1.0))
-    )  # fmt: skip
+    )
     n = math.ceil(move / EXPOSURE_STEP_PX)
     if n <= 1:
         return ()
@@ -573,7 +573,7 @@ SECTIONS = {
     "servo": (),
     "stage": (),
     "source": (),
-}  # fmt: skip
+}
 #: The sections whose values other readers take (and whose keys they check: ``servo`` and ``stage``
 #: :func:`pipeline.servo.load_servo_scenario`, ``source`` ``microservo servo``), handed on in :attr:`Scenario.tables`.
 _OTHER_READERS = ("servo", "stage", "source")
@@ -619,5 +619,5 @@ def load_scenario(path, table: dict | None = None) -> Scenario:
     gripper = _optional(top.sub("gripper", SECTIONS["gripper"], required=False), Gripper, SECTIONS["gripper"])
     platform = _optional(top.sub("platform", SECTIONS["platform"], required=False), Platform, SECTIONS["platform"])
     tables = {name: top.sub(name, tuple(top.data[name]) if isinstance(top.data[name], dict) else ())
-              for name in _OTHER_READERS if top.has(name)}  # fmt: skip
+              for name in _OTHER_READERS if top.has(name)}
     return Scenario(path, run, calibration, a, b, trajectory, optics, sensor, gripper, platform, output, tables)

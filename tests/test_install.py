@@ -54,7 +54,7 @@ def test_a_wheel_in_a_fresh_environment_runs_servo_and_process(tmp_path):
     servo = _run(microservo, "servo", "--geometry-only", "--duration", "2", "--quiet", cwd=work)
     assert "paper-sim.toml" in servo.stdout and (work / "run.mcap").is_file()
     named = _run(microservo, "servo", "--scenario", "paper-experiment", "--geometry-only", "--duration", "1", "--out", "exp.mcap",
-                 "--quiet", cwd=work)  # fmt: skip
+                 "--quiet", cwd=work)
     assert "paper-experiment.toml" in named.stdout
     sample = Path(scenarios).parent / "sample-recording"
     process = _run(microservo, "process", sample, "--out", "sample.mcap", "--csv", "sample.csv", "--quiet", cwd=work)

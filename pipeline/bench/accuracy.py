@@ -209,7 +209,7 @@ def _measure(seq: Sequence, seed: int):
     cal = calibration_to_dict(seq.scenes[0].calibration)
     known = {"diameter_a_um": DIAMETER_UM, "diameter_b_um": DIAMETER_UM}
     cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known},
-                            "track": {"dt_s": 1.0 / FRAME_RATE_HZ}})  # fmt: skip
+                            "track": {"dt_s": 1.0 / FRAME_RATE_HZ}})
     stages = build_stages(cfg, stop="track")
     blocked: list[dict] = []
     raw = []
@@ -219,7 +219,7 @@ def _measure(seq: Sequence, seed: int):
             pair = render_pair(scene, np.random.default_rng([seed, k]))
             views = pair.views
             blocked.append({name: any(other in views[c][name].blocked_by or other in views[c][name].end_blocked_by
-                                      for c in ("i", "j")) for name, other in (("a", "b"), ("b", "a"))})  # fmt: skip
+                                      for c in ("i", "j")) for name, other in (("a", "b"), ("b", "a"))})
             t_ns = int(round(k * 1e9 / FRAME_RATE_HZ))
             yield Step(k, t_ns, {"/cam_i/image": pair.image_i, "/cam_j/image": pair.image_j})
 
@@ -298,7 +298,7 @@ def _oracle(seq: Sequence, raw: list, name: str) -> list[tuple] | None:
 def _rows(seq: Sequence, raw: list, blocked: list) -> list[dict]:
     moving = bool(seq.stage)
     tracked = {label: _track(raw, driven, seq.stage, which) for label, (driven, which) in FILTERS.items()
-               if moving or driven == "none"}  # fmt: skip
+               if moving or driven == "none"}
     oracles = {name: _oracle(seq, raw, name) for name in ("a", "b")} if moving else {}
     rows = []
     for k, scene in enumerate(seq.scenes):
@@ -306,7 +306,7 @@ def _rows(seq: Sequence, raw: list, blocked: list) -> list[dict]:
             part = getattr(scene, name)
             pose = raw[k].objects[name]
             row = {"frame": k, "object": name, "status": pose.status, "blocked": blocked[k][name], "tilt": seq.tilt_deg[name],
-                   "raw": _errors(pose, part), "motion": "standing" if name == "a" else seq.kind[8:-1] if moving else ""}  # fmt: skip
+                   "raw": _errors(pose, part), "motion": "standing" if name == "a" else seq.kind[8:-1] if moving else ""}
             if moving and k > 0 and name == "b" and row["motion"] != "standing":
                 row["direction"] = np.subtract(seq.scenes[-1].b.end_center_um, seq.scenes[0].b.end_center_um)
                 row["direction"] = row["direction"] / np.linalg.norm(row["direction"])
@@ -367,10 +367,10 @@ def run(args) -> int:
             rows.append(r)
 
     print(f"{len(plan)} sequences of {args.frames} frames (2448x2048 px, 1x = 3.45 um/px, 50 Hz), seed {args.seed}; "
-          f"load average {os.getloadavg()[0]:.1f}")  # fmt: skip
+          f"load average {os.getloadavg()[0]:.1f}")
     for k, seq in described:
         print(f"  sequence {k}: {seq.kind:28s} blur {seq.blur_px:.2f} px, noise {seq.noise_dn:.2f} grey levels, "
-              f"tilt a {seq.tilt_deg['a']:.1f} deg, b {seq.tilt_deg['b']:.1f} deg")  # fmt: skip
+              f"tilt a {seq.tilt_deg['a']:.1f} deg, b {seq.tilt_deg['b']:.1f} deg")
     clean = [r for r in rows if not r["blocked"]]
     moving = [r for r in clean if r["kind"].startswith("moving")]
     measured = [r for r in moving if r["status"] in MEASURED and r["raw"] is not None]
@@ -384,14 +384,14 @@ def run(args) -> int:
         ["diameter, RMS (um)", dia, TARGET_DIAMETER_UM, _verdict(dia, TARGET_DIAMETER_UM)],
     ]
     print_table(f"raw (per-frame) errors, moving sequences without blocking: {len(measured)} object-frames measured, "
-                f"{missing} without a pose", ["figure", "ours", "target", ""], table)  # fmt: skip
+                f"{missing} without a pose", ["figure", "ours", "target", ""], table)
     by_tilt = []
     for lo, hi in ((0, 5), (5, 10), (10, 15.01)):
         sel = [r for r in measured if lo <= r["tilt"] < hi]
         by_tilt.append([f"tilt {lo:g}-{min(hi, 15):g} deg ({len(sel)} object-frames)", _rms(r["raw"][0] for r in sel),
-                        _rms(r["raw"][1] for r in sel), _rms(r["raw"][2] for r in sel)])  # fmt: skip
+                        _rms(r["raw"][1] for r in sel), _rms(r["raw"][2] for r in sel)])
     print_table("raw errors by tilt (the end point is placed with the tilt: the error must not grow with it)",
-                ["tilt", "position um", "axis deg", "diameter um"], by_tilt)  # fmt: skip
+                ["tilt", "position um", "axis deg", "diameter um"], by_tilt)
     _print_ratios(
         "filtered and smoothed errors / raw error, moving sequences without blocking (ONE track setting: its defaults); "
         "oracle: the best the sequence allows",
@@ -415,7 +415,7 @@ def run(args) -> int:
         ["  worse than 3x a target with status ok", len(silent), 0, "met" if not silent else "NOT MET"],
     ]
     print_table("frames with mutual blocking (truth: the other part hides some of a part in a view)",
-                ["figure", "ours", "target", ""], table)  # fmt: skip
+                ["figure", "ours", "target", ""], table)
     print_harsh(args)
     return 0
 
@@ -438,7 +438,7 @@ def _ratio_rows(rows: list, label: str, targets: dict, motions=MOTIONS) -> list[
             lag = float(np.mean(signed)) if signed else math.nan
             tf, ts = targets[motion]
             out.append([f"{label}: {motion}, {what}", raw, f, tf, _verdict(f, tf), of, sm, ts, _verdict(sm, ts), osm,
-                        lag, TARGET_LAG_UM if signed else "", _verdict(abs(lag), TARGET_LAG_UM) if signed else ""])  # fmt: skip
+                        lag, TARGET_LAG_UM if signed else "", _verdict(abs(lag), TARGET_LAG_UM) if signed else ""])
     return out
 
 
@@ -490,7 +490,7 @@ def _judge_servo_log(path) -> int:
             raw, filtered = step.messages["/pose/raw"].objects[name], step.messages["/pose/filtered"].objects[name]
             label = "commands known" if name == "b" else "images alone"
             row = {"motion": motion, "raw": _errors(raw, part), ("filtered", label): _errors(filtered, part),
-                   ("smoothed", label): _errors(sm.objects[name], part)}  # fmt: skip
+                   ("smoothed", label): _errors(sm.objects[name], part)}
             if name == "b" and motion != "standing" and filtered.end_center_um is not None:
                 direction = np.gradient(truth, dt, axis=0)[k] / speed[k]
                 row[("signed", label)] = float(np.subtract(filtered.end_center_um, part.end_center_um) @ direction)
@@ -509,7 +509,7 @@ def _judge_servo_log(path) -> int:
         row[0] = row[0].replace("images alone: standing", "a (standing, images alone)").replace("commands known:", "b (commands known):")
     counts = {m: sum(1 for r in b_rows if r["motion"] == m) for m in MOTIONS}
     print_table(f"{path}: filtered (the loop's) and smoothed errors / raw error against the run's truth; b's steps: "
-                + ", ".join(f"{m} {n}" for m, n in counts.items()), _RATIO_HEADER, table)  # fmt: skip
+                + ", ".join(f"{m} {n}" for m, n in counts.items()), _RATIO_HEADER, table)
     return 0
 
 
@@ -571,7 +571,7 @@ HARSH = {
 
 def add_harsh_arguments(parser) -> None:
     parser.add_argument("--harsh", type=int, default=2, metavar="N",
-                        help="sequences per harsh-image row (default 2; 0 leaves the harsh rows out)")  # fmt: skip
+                        help="sequences per harsh-image row (default 2; 0 leaves the harsh rows out)")
 
 
 def _harsh_draw(seed: int, frames: int) -> dict:
@@ -599,7 +599,7 @@ def _harsh_draw(seed: int, frames: int) -> dict:
         "b_start": mid - 0.5 * duration * speed * heading,
         "b_velocity": speed * heading,
         "light": Illumination(tuple(rng.uniform(-0.15, 0.15, 2)), tuple(rng.uniform(-0.08, 0.08, 3)), 0.06,
-                              float(rng.uniform(0.3, 1.5)), int(seed)),  # fmt: skip
+                              float(rng.uniform(0.3, 1.5)), int(seed)),
         # a side light's stripe anywhere from a third to four fifths of the way to a limb, up to saturating
         "stripes": Specular(float(rng.uniform(0.8, 1.5)), float(rng.choice([-1, 1]) * rng.uniform(0.3, 0.8)), float(rng.uniform(2.0, 3.0))),
         "dust": Dust(400, (1.0, 3.0), (0.5, 0.95), 0.6, int(seed)),
@@ -617,7 +617,7 @@ def _harsh_scenes(draw: dict, frames: int, switches: tuple[str, ...]) -> list:
     optics = Optics(sigma0_px=draw["blur_px"], defocus_px_per_um=0.0, background=0.8, vignetting=0.9,
                     dust=draw["dust"] if "dust" in switches else None,
                     illumination=draw["light"] if "light" in switches else None,
-                    specular=draw["stripes"] if "stripes" in switches else None)  # fmt: skip
+                    specular=draw["stripes"] if "stripes" in switches else None)
     exposure = HARSH_EXPOSURE_S if "blur" in switches else 0.0
     sensor = Sensor(bit_depth=bits, full_well_e=full_well, read_noise_e=read_e, black_level=0.02, exposure_s=exposure)
     gripper = Gripper(grip_um=2600.0, finger_diameter_um=700.0, finger_length_um=6000.0, closing_azimuth_deg=draw["azimuth_deg"])
@@ -649,7 +649,7 @@ def _harsh_measure(scenes: list, seed: int, jpeg: bool) -> dict[str, list]:
     for label, d in (("given", DIAMETER_UM), ("measured", 0.0)):
         known = {"diameter_a_um": d, "diameter_b_um": d}
         cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known},
-                                "track": {"dt_s": 1.0 / FRAME_RATE_HZ}})  # fmt: skip
+                                "track": {"dt_s": 1.0 / FRAME_RATE_HZ}})
         pipelines[label] = build_stages(cfg, stop="track")
     raw: dict[str, list] = {label: [] for label in pipelines}
     previous: dict[str, dict] = {label: {} for label in pipelines}  # each pipeline's previous step, as the loop hands it on
@@ -694,10 +694,10 @@ def harsh_rows(sequences: int, frames: int, seed: int) -> list[list]:
             worst = max(good, key=lambda g: g[3][0], default=None)
             worst_um = worst[3][0] if worst else math.nan
             met = (pos <= HARSH_TARGET_POSITION_UM and worst_um <= HARSH_TARGET_WORST_UM and ang <= HARSH_TARGET_AXIS_DEG
-                   and dia <= HARSH_TARGET_DIAMETER_UM and len(good) == len(errs))  # fmt: skip
+                   and dia <= HARSH_TARGET_DIAMETER_UM and len(good) == len(errs))
             where = f" ({worst[2]}, seq {worst[0]} frame {worst[1]})" if worst else ""
             rows.append([name, label, len(errs), len(errs) - len(good), pos, f"{worst_um:.3g}{where}", ang, dia,
-                         "met" if met else "NOT MET"])  # fmt: skip
+                         "met" if met else "NOT MET"])
     return rows
 
 
@@ -716,4 +716,4 @@ def print_harsh(args) -> None:
         ["harshness", "diameters", "object-frames", "no pose", "position RMS um", "worst frame um", "axis RMS deg",
          "diameter RMS um", "targets"],
         rows,
-    )  # fmt: skip
+    )

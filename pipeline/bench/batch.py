@@ -82,12 +82,12 @@ def run(args) -> int:
     t = {k: statistics.median(v) for k, v in timed.items()}
     print(f"{n} geometry-only servo runs of {path.name}, {steps} steps each, median of {args.repeat} interleaved rounds; {cluster}; "
           f"cluster start {t_start:.1f} s (not counted); load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
-          "(other work may share them)")  # fmt: skip
+          "(other work may share them)")
     speedup = t["serial"] / t[2]
     rows = [["plain serial loop", n, min(timed["serial"]), t["serial"], n / t["serial"], 1.0, "", ""],
             ["Ray, 1 worker", n, min(timed[1]), t[1], n / t[1], t["serial"] / t[1], "", ""],
             ["Ray, 2 workers", n, min(timed[2]), t[2], n / t[2], speedup, f">= {TARGET_SPEEDUP:g}",
-             "met" if speedup >= TARGET_SPEEDUP else "NOT MET"]]  # fmt: skip
+             "met" if speedup >= TARGET_SPEEDUP else "NOT MET"]]
     header = ["engine", "tasks", "min s", "median s", "tasks/s", "ratio", "target", ""]
     print_table("throughput (tasks per second; ratio: vs the serial loop)", header, rows)
     print(f"  Ray, 2 workers vs 1 worker: {t[1] / t[2]:.2f}x")
@@ -97,6 +97,6 @@ def run(args) -> int:
         [f"round trip of a trivial task, one at a time ({_TRIVIAL_TASKS} tasks)", round_trip_ms, "", ""],
         ["Ray 1 worker minus the serial loop, per servo run", per_task_ms, "", ""],
         ["the larger", worst, f"<= {TARGET_OVERHEAD_MS:g}", "met" if worst <= TARGET_OVERHEAD_MS else "NOT MET"],
-    ])  # fmt: skip
+    ])
     print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {yardstick:.2f} ms")
     return 0

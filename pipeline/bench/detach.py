@@ -180,7 +180,7 @@ def study_run(scenario, changes: dict):
         clearance_true_um=np.array([r[4] for r in rows]), contact_true=hit, contact_point_um=nan, u_a=nan, u_d=nan,
         detach_active=np.zeros(len(t), bool), desired_um=np.asarray(sc.desired_end_center_um, float),
         desired_axis=np.asarray(sc.desired_axis, float), summary=monitor.summary,
-    )  # fmt: skip
+    )
     return monitor.summary, starts, series
 
 
@@ -210,7 +210,7 @@ def run(args) -> int:
         near = " ".join(f"{min((abs(t - p) for t in starts), default=math.inf):.2f}" for p in PAPER_TIMES_S)
         conv = f"{s.converged_at_s:.1f}" if s.converged_at_s is not None else "no"
         rows.append([label, s.contact_events, times, near, s.contact_steps, s.longest_contact_steps, s.max_penetration_um, conv,
-                     f"{s.final_position_error_um:.3f} um, {s.final_angle_error_deg:.4f} deg"])  # fmt: skip
+                     f"{s.final_position_error_um:.3f} um, {s.final_angle_error_deg:.4f} deg"])
     print_table(
         f"detach control on {Path(args.scenario).stem}, geometry-only, {scenario.duration_s:g} s "
         f"(peer: the paper, {PAPER_CONTACTS} contacts, two at {PAPER_TIMES_S[0]} s and {PAPER_TIMES_S[1]} s)",

@@ -41,7 +41,7 @@ def _stages(sc):
     cal = calibration_to_dict(sc.calibration)
     known = {"diameter_a_um": sc.a.diameter_um, "diameter_b_um": sc.b.diameter_um}
     cfg = effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known},
-                            "track": {"dt_s": 1.0 / sc.run.frame_rate_hz}})  # fmt: skip
+                            "track": {"dt_s": 1.0 / sc.run.frame_rate_hz}})
     return build_stages(cfg, stop="track")
 
 
@@ -91,14 +91,14 @@ def run(args) -> int:
             step = steps[r % len(steps)]
             detection.append(_ms(lambda f=fresh, s=step: f(s)))
         canny = [_ms(lambda s=step: (cv2.Canny(s.messages["/cam_i/image"], 50, 150), cv2.Canny(s.messages["/cam_j/image"], 50, 150)))
-                 for step in steps]  # fmt: skip
+                 for step in steps]
         peer = float(np.median(canny))
         name = f"{sc.run.name} frames {steps[0].frame}-{steps[-1].frame}"
         rows.append([f"{name}: tracking ({', '.join(statuses)})", min(tracking), float(np.median(tracking)), peer,
-                     float(np.median(tracking)) / peer, f"<= {TARGET_TRACKING_MS:g} ms"])  # fmt: skip
+                     float(np.median(tracking)) / peer, f"<= {TARGET_TRACKING_MS:g} ms"])
         rows.append([f"{name}: first detection", min(detection), float(np.median(detection)), peer,
-                     float(np.median(detection)) / peer, f"<= {TARGET_DETECTION_MS:g} ms"])  # fmt: skip
+                     float(np.median(detection)) / peer, f"<= {TARGET_DETECTION_MS:g} ms"])
     print(f"extract stage on one frame pair (both cameras, both objects) vs cv2.Canny(50, 150) of both full frames, ms; "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other work may share them: the minimum shows the unloaded cost)")  # fmt: skip
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other work may share them: the minimum shows the unloaded cost)")
     print_table("extraction: one 2448x2048 frame pair", ["case", "ours min", "ours median", "peer median", "ratio", "target (ours)"], rows)
     return 0

@@ -139,7 +139,7 @@ def run(args) -> int:
         ("peer: zstandard level 1, in memory", zstd_only, "zstd"),
     ]
     print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} "
-          f"(file: {path}); other work may share the CPU")  # fmt: skip
+          f"(file: {path}); other work may share the CPU")
     canny_ms = yardstick_ms()
     target = scaled_target(TARGET_MB_S, canny_ms, rate=True)
     rows, ours = [], None
@@ -154,7 +154,7 @@ def run(args) -> int:
     finally:
         path.unlink(missing_ok=True)
     print_table(f"MCAP logging, target >= {TARGET_MB_S:.0f} MB/s (two cameras at 50 Hz) at a {QUIET_CANNY_MS:g} ms Canny pair: "
-                f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", "", "bench time"], rows)  # fmt: skip
+                f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", "", "bench time"], rows)
     peers = {name: rate for name, rate, *_ in rows}
     print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
           f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd")
@@ -179,22 +179,31 @@ def _small_messages(count: int) -> list[list[tuple[str, object]]]:
         PosesMessage,
         StageMessage,
         StageState,
-    )  # fmt: skip
+    )
 
     steps = []
     for k in range(count):
         t = k * 20_000_000
         poses = PosesMessage(t, k, {"a": ObjectPose((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), 4000.0, "ok", tuple(float(i) for i in range(36))),
-                                    "b": ObjectPose((3000.0 + k, 10.0, 900.0), (0.01, 0.0, 1.0), 5000.0, "ok", tuple(float(i) for i in range(36)))})  # fmt: skip
+                                    "b": ObjectPose((3000.0 + k, 10.0, 900.0), (0.01, 0.0, 1.0), 5000.0, "ok", tuple(float(i) for i in range(36)))})
         edges = (Edge((800.0, 1150.0), (800.0, 2040.0), 0.21), Edge((1560.0, 1150.0), (1560.0, 2040.0), 0.19))
         feats = FeaturesMessage(t, k, {n: ObjectFeatures("ok", edges, 0.001 * k, (1180.0, 1150.0), 760.0) for n in "ab"})
         collision = CollisionMessage(t, k, "ok", 3, False, 512.5 - k, None, (1.0, 0.0, 0.0), (2000.0, 0.0, 0.0), (2512.5, 0.0, 0.0),
-                                     "lateral", "lateral", {n: (1.0 * i if i < 5 else None) for i, n in enumerate(PARAM_NAMES)})  # fmt: skip
+                                     "lateral", "lateral", {n: (1.0 * i if i < 5 else None) for i, n in enumerate(PARAM_NAMES)})
         body = BodyState((3000.0 + k, 10.0, 900.0), (0.01, 0.0, 1.0))
         control = ControlMessage(t, k, "attract", body, body, body, (10.0, 0.0, 0.0), (0.0, 0.0, 0.0), (10.0, 0.0, 0.0), False)
-        stage = StageMessage(t, k, "ok", StageState((3000.0 + k, 10.0, 900.0), (10.0, 0.0, 0.0)), StageState((3000.0 + k, 10.0, 900.0), (9.9, 0.0, 0.0)))
-        records = {"/cam_i/features": feats, "/cam_j/features": feats, "/pose/raw": poses, "/pose/filtered": poses, "/truth": poses,
-                   "/collision": collision, "/control": control, "/stage": stage}  # fmt: skip
+        commanded = StageState((3000.0 + k, 10.0, 900.0), (10.0, 0.0, 0.0))
+        stage = StageMessage(t, k, "ok", commanded, StageState((3000.0 + k, 10.0, 900.0), (9.9, 0.0, 0.0)))
+        records = {
+            "/cam_i/features": feats,
+            "/cam_j/features": feats,
+            "/pose/raw": poses,
+            "/pose/filtered": poses,
+            "/truth": poses,
+            "/collision": collision,
+            "/control": control,
+            "/stage": stage,
+        }
         steps.append([(topic, _writer._payload(m)) for topic, m in _writer._small_messages(Step(k, t, records))])
     return steps
 
@@ -228,11 +237,17 @@ def _flush_cost(args, path: Path) -> None:
     try:
         for flush in (True, False):
             seconds = median_seconds(write(flush), repeat=args.repeat, warmup=1)
-            rows.append([f"{'flush after every step' if flush else 'no flush (1 MiB chunks)'}", seconds / len(steps) * 1e6,
-                         sizes[flush] / len(steps)])  # fmt: skip
+            rows.append(
+                [f"{'flush after every step' if flush else 'no flush (1 MiB chunks)'}", seconds / len(steps) * 1e6, sizes[flush] / len(steps)]
+            )
     finally:
         path.unlink(missing_ok=True)
-    print_table(f"crash safety for the small messages: {len(steps)} steps of 11 small messages each",
-                ["foxglove-sdk writer, zstd 1", "us/step", "bytes/step"], rows)  # fmt: skip
-    print(f"a chunk per step costs {rows[0][1] - rows[1][1]:.0f} us and {rows[0][2] - rows[1][2]:.0f} bytes per step "
-          f"({rows[0][2] / rows[1][2]:.2f} x the file size)")
+    print_table(
+        f"crash safety for the small messages: {len(steps)} steps of 11 small messages each",
+        ["foxglove-sdk writer, zstd 1", "us/step", "bytes/step"],
+        rows,
+    )
+    print(
+        f"a chunk per step costs {rows[0][1] - rows[1][1]:.0f} us and {rows[0][2] - rows[1][2]:.0f} bytes per step "
+        f"({rows[0][2] / rows[1][2]:.2f} x the file size)"
+    )

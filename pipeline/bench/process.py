@@ -69,17 +69,17 @@ def run(args) -> int:
             for every in IMAGE_EVERY:
                 log = Path(tmp) / f"run-{every}.mcap"
                 summary = process_source(source, log, calibration=recording.calibration, diameters=diameters, image_every=every,
-                                         overwrite=True, progress=False)  # fmt: skip
+                                         overwrite=True, progress=False)
                 process[every].append(summary.frames / summary.wall_s)
                 sizes[every] = log.stat().st_size / 1e6
     dec = statistics.median(decode)
     print(f"{root}: {n} frame pairs; {workers} decoding threads; median of {args.repeat} runs each; "
-          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other work may share them)")  # fmt: skip
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other work may share them)")
     rows = [["peer: decode the images alone", min(decode), dec, max(decode), 1.0, "", ""]]
     for every, rates in process.items():
         proc = statistics.median(rates)
         what = "every frame's images" if every == 1 else f"every {every}th frame's images"
         rows.append([f"process, logging {what} ({sizes[every]:.0f} MB)", min(rates), proc, max(rates), proc / dec,
-                     f">= {TARGET_RATIO:g}", "met" if proc / dec >= TARGET_RATIO else "NOT MET"])  # fmt: skip
+                     f">= {TARGET_RATIO:g}", "met" if proc / dec >= TARGET_RATIO else "NOT MET"])
     print_table("whole-run throughput, frame pairs per second", ["run", "min", "median", "max", "ratio", "target", ""], rows)
     return 0

@@ -28,9 +28,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--frame", type=int, default=None, help="frame of each scenario to render (default: the middle one)")
     parser.add_argument("--repeat", type=int, default=30, help="timed repetitions of each measurement (default 30)")
     parser.add_argument("--disk-frames", type=int, default=20,
-                        help="frame pairs of the to-disk rows (default 20; 0 skips them)")  # fmt: skip
+                        help="frame pairs of the to-disk rows (default 20; 0 skips them)")
     parser.add_argument("--disk-scenario", action="append",
-                        help="scenario(s) of the to-disk rows (default: data/scenarios/paper-sim.toml and noisy-defocus.toml)")  # fmt: skip
+                        help="scenario(s) of the to-disk rows (default: data/scenarios/paper-sim.toml and noisy-defocus.toml)")
 
 
 def _times(fn, repeat: int) -> np.ndarray:
@@ -77,7 +77,7 @@ def run(args) -> int:
         w, h = sc.run.image_size_px
         rows.append([f"{sc.run.name} frame {k} ({w}x{h}, {scene.sensor.bit_depth}-bit)", np.min(ours), np.median(ours),
                      np.median(theirs), np.median(ours) / np.median(theirs), f"<= {target_ms:.3g}",
-                     "met" if np.median(ours) <= target_ms else "NOT MET"])  # fmt: skip
+                     "met" if np.median(ours) <= target_ms else "NOT MET"])
     print(
         f"render_pair of both views (two threads) vs, over both full frames, cv2.GaussianBlur (sigma = sigma0) + cv2.randn "
         f"(float32); {args.repeat} runs each, ms. The machine's 2 cores may be shared: the minimum shows the unloaded cost."
@@ -118,7 +118,7 @@ def _to_disk(args, canny_ms: float) -> None:
         peer_s = time.perf_counter() - t0
         ours, peer = n / ours_s, n / peer_s
         rows.append([f"{sc.run.name}, {n} pairs", ours, size_mb / n, peer, peer_mb / n, ours / peer, f">= {target:.3g}",
-                     "met" if ours >= target else "NOT MET"])  # fmt: skip
+                     "met" if ours >= target else "NOT MET"])
     print_table(
         "to disk: microservo render (render + PNG + CSV, pairs/s) vs cv2.imencode('.png') of the same frames (encode only)",
         ["scenario", "ours pairs/s", "MB/pair", "peer pairs/s", "peer MB/pair", "ratio", "target (scaled)", ""],

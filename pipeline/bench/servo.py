@@ -41,7 +41,7 @@ def run(args) -> int:
                 sc = dataclasses.replace(scenario, duration_s=steps * scenario.dt_s)
                 times: dict[str, float] = {}
                 summary = run_servo(sc, Path(tmp) / "bench.mcap", render=render if rendered else None, overwrite=True,
-                                    progress=True, timings=times)  # fmt: skip
+                                    progress=True, timings=times)
                 rate = summary.steps / summary.wall_s
                 target = TARGET_GEOMETRY_STEPS_S if not rendered else 1.0 / scenario.dt_s
                 scaled = scaled_target(target, canny_ms, rate=True)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 SOURCE_HELP = ("a recording folder (frames.csv), a folder of camera files (with --cam-i/--cam-j), "
-               "a ROS 2 bag folder or an .mcap file (with --topic-i/--topic-j)")  # fmt: skip
+               "a ROS 2 bag folder or an .mcap file (with --topic-i/--topic-j)")
 
 
 def add_source_arguments(parser) -> None:
@@ -38,7 +38,7 @@ def open_source_of(args, *, calibration=None, workers: int | None = None):
     if args.calibration is not None:
         calibration = load_calibration(args.calibration)
     return open_source(args.source, cam_i=args.cam_i, cam_j=args.cam_j, topic_i=args.topic_i, topic_j=args.topic_j, fps=args.fps,
-                       calibration=calibration, workers=workers)  # fmt: skip
+                       calibration=calibration, workers=workers)
 
 
 def required_calibration(args, description):
@@ -47,7 +47,7 @@ def required_calibration(args, description):
 
     if description.calibration is None:
         raise SourceError(f"{args.source}: no calibration: pass --calibration FILE (a calibration.json; "
-                          "`microservo calibrate` makes one from frames of known stage moves)")  # fmt: skip
+                          "`microservo calibrate` makes one from frames of known stage moves)")
     return description.calibration
 
 

@@ -26,18 +26,18 @@ HELP = "process many recordings on Ray (local cores or a cluster): one run log a
 
 def add_arguments(parser) -> None:
     parser.add_argument("sources", nargs="+", metavar="SRC",
-                        help="recordings process reads (folders or files), shell globs, or a .txt file of them, one a line")  # fmt: skip
+                        help="recordings process reads (folders or files), shell globs, or a .txt file of them, one a line")
     parser.add_argument("--out", required=True, metavar="DIR/", help="output folder: one sub-folder per source, summary.csv, index.html")
     parser.add_argument("--address", metavar="HOST:PORT",
-                        help="join this Ray cluster (default: RAY_ADDRESS, else a local cluster on 127.0.0.1)")  # fmt: skip
+                        help="join this Ray cluster (default: RAY_ADDRESS, else a local cluster on 127.0.0.1)")
     parser.add_argument("--workers", type=int, metavar="N", help="at most N sources at once (default: the cluster's CPUs)")
     parser.add_argument("--retries", type=int, default=3, metavar="N",
-                        help="re-run a source whose worker died (killed, out of memory) up to N times (default 3)")  # fmt: skip
+                        help="re-run a source whose worker died (killed, out of memory) up to N times (default 3)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     # the options batch does not know are process's: cli.main hands them over here
     parser.set_defaults(forwarded=[])
     parser.epilog = ("Any other option is process's (see microservo process --help) and goes to every source's run; "
-                     "give such options after the sources.")  # fmt: skip
+                     "give such options after the sources.")
 
 
 def run(args) -> int:
@@ -67,7 +67,7 @@ def run(args) -> int:
             with connect(args.address, workers=args.workers) as cluster:
                 print(f"  {cluster}")
                 run_tasks(batch.process_source, [(sources[k], process_argv) for k in todo], on_result,
-                          workers=args.workers, retries=args.retries, progress=not args.quiet, desc="batch")  # fmt: skip
+                          workers=args.workers, retries=args.retries, progress=not args.quiet, desc="batch")
     except KeyboardInterrupt:
         interrupted = True
     final = [r if r is not None else {"source": s, "name": n, "status": "cancelled"} for r, s, n in zip(rows, sources, names)]

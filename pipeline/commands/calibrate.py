@@ -51,7 +51,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, metavar="calibration.json", help="the calibration file to write")
     parser.add_argument("--stage-csv", metavar="FILE",
                         help="each frame's stage position: a frame (index) or t_ns column and stage_x_um, stage_y_um, stage_z_um "
-                             "(default: frames.csv's stage columns)")  # fmt: skip
+                             "(default: frames.csv's stage columns)")
     parser.add_argument("--magnification", type=float, default=1.0, help="nominal magnification of both microscopes (default 1)")
     parser.add_argument("--pixel-pitch-um", type=float, default=3.45, help="sensor pixel pitch, µm (default 3.45)")
     parser.add_argument("--inlier-px", type=float, default=1.0, help="a frame whose residual exceeds this is an outlier (default 1 px)")
@@ -100,7 +100,7 @@ def _end_points(source, calibration, diameters_um: dict, tilt: bool, stage_of):
             continue
         images = {"i": frame.image_i, "j": frame.image_j}
         measured = {cam: measure_view(images[cam], calibration.cameras[cam], None, diameters_um=diameters_um, params=params)
-                    for cam in images}  # fmt: skip
+                    for cam in images}
         caps = {cam: {} for cam in images}
         li, lj = measured["i"]["b"].limbs, measured["j"]["b"].limbs
         if tilt and li is not None and lj is not None:
@@ -129,7 +129,7 @@ def _fit(points, calibration, threshold_px: float, source: str):
         rows = [(p[0], p[1 + k]) for p in points if p[1 + k] is not None]
         if len(rows) < 5:
             raise CalibrationError(f"{source}: the moves cannot determine J of camera {cam}: b's end point was found in "
-                                   f"{len(rows)} frames, at least 5 are needed")  # fmt: skip
+                                   f"{len(rows)} frames, at least 5 are needed")
         stage = np.array([r[0] for r in rows])
         image = np.array([r[1] for r in rows])
         try:
@@ -150,9 +150,13 @@ def _stage_positions(args, description):
 
     if args.stage_csv is None:
         if not description.has_stage:
-            where = "frames.csv has no stage columns stage_x_um, stage_y_um, stage_z_um" if description.kind == "recording" else "the frames carry none"
-            raise SourceError(f"{args.source}: no stage positions: {where} (not a calibration recording); "
-                              "pass --stage-csv FILE with frame or t_ns and stage_x_um, stage_y_um, stage_z_um")  # fmt: skip
+            where = (
+                "frames.csv has no stage columns stage_x_um, stage_y_um, stage_z_um" if description.kind == "recording" else "the frames carry none"
+            )
+            raise SourceError(
+                f"{args.source}: no stage positions: {where} (not a calibration recording); "
+                "pass --stage-csv FILE with frame or t_ns and stage_x_um, stage_y_um, stage_z_um"
+            )
         return lambda frame: frame.stage_um, []
     table = read_stage_csv(args.stage_csv)
     return (lambda frame: table.position_um(frame.index, frame.t_ns, description.frame_interval_s)), list(table.skipped)
@@ -188,8 +192,11 @@ def run(args) -> int:
     for line in skipped:
         print(f"  {args.stage_csv}: skipped {line}")
     for cam, fit in fits.items():
-        print(f"  camera {cam}: b found in {len(fit.inliers)} frames; residuals rms {fit.rms_px:.4f} px, max {fit.residuals_px[fit.inliers].max():.4f} px; "
-              f"{int(fit.inliers.sum())}/{len(fit.inliers)} inliers; condition number of the moves {fit.condition_number:.3g}")  # fmt: skip
+        print(
+            f"  camera {cam}: b found in {len(fit.inliers)} frames; residuals rms {fit.rms_px:.4f} px, "
+            f"max {fit.residuals_px[fit.inliers].max():.4f} px; "
+            f"{int(fit.inliers.sum())}/{len(fit.inliers)} inliers; condition number of the moves {fit.condition_number:.3g}"
+        )
         outliers = np.flatnonzero(~fit.inliers)
         if outliers.size:
             print("    outliers (residual px): " + ", ".join(f"{fit.residuals_px[k]:.2f}" for k in outliers))

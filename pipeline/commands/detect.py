@@ -51,7 +51,9 @@ def run(args) -> int:
         missing = [k for k in ("end_center_um", "axis", "diameter_um") if k not in spec[name]]
         if missing:
             source = args.pair or "the flags"
-            raise InputError(f"{source}: cylinder '{name}' lacks {', '.join(missing)} (give a JSON file or --{name}-center/--{name}-axis/--{name}-diameter)")
+            raise InputError(
+                f"{source}: cylinder '{name}' lacks {', '.join(missing)} (give a JSON file or --{name}-center/--{name}-axis/--{name}-diameter)"
+            )
     cyl = {}
     for name in ("a", "b"):
         try:

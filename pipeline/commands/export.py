@@ -50,7 +50,7 @@ def run(args) -> int:
         if not present:
             hint = "; --topic /truth --csv FILE writes the ground truth" if "/truth" in log.topics else ""
             raise MissingTopicError(log.path, f"no /pose/filtered or /pose/raw topic to write poses.csv from "
-                                              f"(the log has {', '.join(log.topics)}){hint}")  # fmt: skip
+                                              f"(the log has {', '.join(log.topics)}){hint}")
         poses = {t: [] for t in ("/pose/filtered", "/pose/raw")}
         for m in log.messages(present):
             poses[m.topic].append(m.message)

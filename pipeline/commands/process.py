@@ -70,7 +70,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--force", action="store_true", help="replace an existing run log")
     parser.add_argument("--workers", type=int, default=None, help="decoding threads (default: the machine's cores)")
     parser.add_argument("--image-every", type=int, default=1, metavar="N",
-                        help="log the images of every N-th frame only (default 1: all; SOURCE keeps them all)")  # fmt: skip
+                        help="log the images of every N-th frame only (default 1: all; SOURCE keeps them all)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -94,7 +94,7 @@ def process_config(description, calibration, diameters_um: dict) -> dict:
         "extract": {"calibration": cal, **diameters},
         "reconstruct": {"calibration": cal, **diameters},
         "track": {"dt_s": dt_s, "keep_history": True, "driven": "stage_position" if description.has_stage else "none"},
-    })  # fmt: skip
+    })
 
 
 def frame_interval_s(description) -> float:
@@ -285,7 +285,8 @@ def process_source(
         for name in ("a", "b"):
             if name not in summary.diameters:
                 d, n = measured.get(name, (None, 0))
-                summary.diameters[name] = (d, f"measured: median of {n} frames" if n else f"unknown: not measured in the first {DIAMETER_FRAMES} good frames")
+                how = f"measured: median of {n} frames" if n else f"unknown: not measured in the first {DIAMETER_FRAMES} good frames"
+                summary.diameters[name] = (d, how)
     else:
         read = list(itertools.islice(frames, 1))
     config = process_config(description, calibration, {name: d for name, (d, _) in summary.diameters.items()})
@@ -302,8 +303,14 @@ def process_source(
     # PNG frames go into the log as they are (foxglove.CompressedImage): zstd over them would
     # only cost time, so such a log's chunks are written uncompressed
     pngs = any(f.png_i is not None for f in read if f.status == "ok")
-    with RunWriter(out, config=config, calibration=config["extract"]["calibration"], attachments=attachments,
-                   overwrite=overwrite, compression_level=0 if pngs else DEFAULT_COMPRESSION_LEVEL) as writer:  # fmt: skip
+    with RunWriter(
+        out,
+        config=config,
+        calibration=config["extract"]["calibration"],
+        attachments=attachments,
+        overwrite=overwrite,
+        compression_level=0 if pngs else DEFAULT_COMPRESSION_LEVEL,
+    ) as writer:
 
         def steps():
             for step, frame in source_steps(itertools.chain(read, frames), _truth_messages(description), skipped=skipped):
@@ -359,10 +366,16 @@ def run(args) -> int:
     with open_source_of(args, workers=args.workers) as source:
         description = source.describe()
         calibration = required_calibration(args, description)
-        s = process_source(source, args.out, calibration=calibration, diameters=given_diameters(args, description),
-                           image_every=args.image_every, overwrite=args.force, progress=not args.quiet)  # fmt: skip
-    print(f"processed {args.source}: {s.frames} frames in {s.wall_s:.1f} s ({s.frames / max(s.wall_s, 1e-9):.1f} frames/s); "
-          f"wrote {args.out}")  # fmt: skip
+        s = process_source(
+            source,
+            args.out,
+            calibration=calibration,
+            diameters=given_diameters(args, description),
+            image_every=args.image_every,
+            overwrite=args.force,
+            progress=not args.quiet,
+        )
+    print(f"processed {args.source}: {s.frames} frames in {s.wall_s:.1f} s ({s.frames / max(s.wall_s, 1e-9):.1f} frames/s); wrote {args.out}")
     for line in description.lines():
         print(f"  {line}")
     for name, (d, where) in s.diameters.items():

@@ -48,7 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="with --out: replace an existing file")
     parser.add_argument("--diff", action="store_true", help="with --rerun-from: list frames and fields that differ from the log")
     parser.add_argument("--set", action="append", default=[], metavar="STAGE.KEY=VALUE",
-                        help="with --rerun-from: change a stage parameter of the logged configuration (repeatable)")  # fmt: skip
+                        help="with --rerun-from: change a stage parameter of the logged configuration (repeatable)")
 
 
 def run(args) -> int:
@@ -137,10 +137,10 @@ def _summary(run_log, topics: list[str], start_ns, end_ns, *, restricted: bool) 
     state = "complete" if run_log.salvage is None else "salvaged (no valid footer)"
     total = sum(t.count for t in run_log.topics.values())
     print(f"{run_log.path}: {state}, {total} messages, {_seconds(run_log, run_log.end_ns)} long "
-          f"(t_ns {run_log.start_ns} .. {run_log.end_ns})")  # fmt: skip
+          f"(t_ns {run_log.start_ns} .. {run_log.end_ns})")
     if run_log.salvage is not None:
         print(f"  not indexed: `microservo recover {run_log.path} --out FIXED.mcap` writes it as a complete, indexed log "
-              "for viewers and indexed readers")  # fmt: skip
+              "for viewers and indexed readers")
     shown = [run_log.topics[t] for t in topics] if restricted else list(run_log.topics.values())
     width = max(len(t.name) for t in shown)
     decodable = run_log.decodable_topics()
@@ -219,7 +219,8 @@ def _step(run_log, topics: list[str], start_ns, end_ns) -> int:
             elif isinstance(m, np.ndarray):
                 text = f"image {m.shape[1]}x{m.shape[0]} {m.dtype}, min {m.min()}, mean {m.mean():.1f}, max {m.max()}"
             else:
-                text = f"{type(m).__name__}: " + ", ".join(f"{len(getattr(m, f))} {f}" for f in ("entities", "points", "circles", "texts") if hasattr(m, f))
+                parts = (f"{len(getattr(m, f))} {f}" for f in ("entities", "points", "circles", "texts") if hasattr(m, f))
+                text = f"{type(m).__name__}: " + ", ".join(parts)
             print(f"  {topic}  {text}")
         if interactive:
             try:
@@ -244,8 +245,15 @@ def _serve(run_log, topics: list[str], start_ns, end_ns, rate: float, port: int)
     first = run_log.start_ns if start_ns is None else start_ns
     last = run_log.end_ns if end_ns is None else end_ns - 1
     player = Player(run_log, topics, first, last, rate)
-    server = foxglove.start_server(name=f"microservo replay {run_log.path.name}", host="127.0.0.1", port=port,
-                                   capabilities=[Capability.Time, Capability.PlaybackControl], server_listener=player, playback_time_range=player.time_range, context=player.context)  # fmt: skip
+    server = foxglove.start_server(
+        name=f"microservo replay {run_log.path.name}",
+        host="127.0.0.1",
+        port=port,
+        capabilities=[Capability.Time, Capability.PlaybackControl],
+        server_listener=player,
+        playback_time_range=player.time_range,
+        context=player.context,
+    )
     print(f"serving {run_log.path} on ws://127.0.0.1:{server.port} (open it in the Foxglove app: Open connection); Ctrl-C stops", flush=True)
     try:
         player.play(server)
@@ -280,18 +288,25 @@ def _rerun(run_log, args, start_ns, end_ns) -> int:
         table[leaf] = _parse_value(value)
     config = effective_config(config)
     out = Path(args.out) if args.out else None
-    result = rerun(run_log, args.rerun_from, config=config, out=out, overwrite=args.force,
-                   start_ns=start_ns, end_ns=end_ns, compare=args.diff, note={"set": json.dumps(args.set)})  # fmt: skip
+    result = rerun(
+        run_log,
+        args.rerun_from,
+        config=config,
+        out=out,
+        overwrite=args.force,
+        start_ns=start_ns,
+        end_ns=end_ns,
+        compare=args.diff,
+        note={"set": json.dumps(args.set)},
+    )
     if out is not None:
         print(f"re-ran from {args.rerun_from}: wrote {out}")
     for name, count in result.not_rerun.items():
         if count:
-            print(f"  stage {name}: {count} of {result.steps} frames not re-run (none of its inputs in the log there: "
-                  "its logged outputs kept)")  # fmt: skip
+            print(f"  stage {name}: {count} of {result.steps} frames not re-run (none of its inputs in the log there: its logged outputs kept)")
     if not args.diff:
         return 0
-    print(f"diff of the re-run from {args.rerun_from} against the log (numbers equal within {ATOL:g} + {RTOL:g}*|logged|, "
-          "everything else exactly):")  # fmt: skip
+    print(f"diff of the re-run from {args.rerun_from} against the log (numbers equal within {ATOL:g} + {RTOL:g}*|logged|, everything else exactly):")
     if not result.differences:
         print("  no differences")
         return 0

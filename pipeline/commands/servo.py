@@ -21,7 +21,7 @@ DEFAULT_OUT = "run.mcap"
 
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", metavar="FILE", default=str(DEFAULT_SCENARIO),
-                        help="servo scenario: a TOML file or a shipped scenario's name (default: paper-sim)")  # fmt: skip
+                        help="servo scenario: a TOML file or a shipped scenario's name (default: paper-sim)")
     parser.add_argument("--mode", choices=("detach", "avoid", "naive"), help="controller mode (default: the scenario's)")
     parser.add_argument("--out", metavar="RUN.mcap", default=DEFAULT_OUT, help=f"the run log (default: {DEFAULT_OUT}, replaced)")
     parser.add_argument("--force", action="store_true", help="replace an existing --out file other than the default")
@@ -53,7 +53,7 @@ def scenario_source(render):
     names = {k: t.string(k, required=False) for k in ("cam_i", "cam_j", "topic_i", "topic_j")}
     try:
         return open_source(base / t.string("path"), **names, fps=t.number("fps", lo=0.0, lo_open=True, required=False),
-                           calibration=render.calibration)  # fmt: skip
+                           calibration=render.calibration)
     except ValueError as exc:
         raise ScenarioError(f"{render.path}: [source]: {exc}") from None
 
@@ -89,7 +89,7 @@ def run(args) -> int:
             render=None if args.geometry_only or frames is not None else render, frames=frames,
             config_extra={"scenario": str(args.scenario), "loop": mode},
             calibration=calibration, attachments=attachments, overwrite=overwrite, progress=not args.quiet,
-        )  # fmt: skip
+        )
     except RunInterrupted as exc:
         print(f"servo: interrupted ({exc}); the stage was stopped and {args.out} closed", file=sys.stderr)
         return 130

@@ -29,13 +29,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR/", help="output folder: runs.csv, index.html, plots")
     parser.add_argument("--vary", action="append", default=[], metavar="PATH=DIST",
                         help="a field drawn per sample: box(lo, hi), choice(v, ...), cone(half_angle_deg) "
-                             "(repeatable; e.g. 'objects.b.end_center_um=box([-4000,-3000,2000],[4000,3000,6000])')")  # fmt: skip
+                             "(repeatable; e.g. 'objects.b.end_center_um=box([-4000,-3000,2000],[4000,3000,6000])')")
     parser.add_argument("--modes", metavar="M,M", help="controller modes, comma-separated (detach, avoid, naive; default: the scenario's)")
     parser.add_argument("--seed", type=int, metavar="S", help="the sweep's seed (default: the scenario's scenario.seed)")
     parser.add_argument("--rendered", action="store_true", help="the full loop through rendered frames (default: geometry-only)")
     parser.add_argument("--sample", type=int, action="append", metavar="K", help="run only sample K (repeatable), writing its run logs too")
     parser.add_argument("--address", metavar="HOST:PORT",
-                        help="join this Ray cluster (default: RAY_ADDRESS, else a local cluster on 127.0.0.1)")  # fmt: skip
+                        help="join this Ray cluster (default: RAY_ADDRESS, else a local cluster on 127.0.0.1)")
     parser.add_argument("--workers", type=int, metavar="N", help="at most N runs at once (default: the cluster's CPUs)")
     parser.add_argument("--retries", type=int, default=3, metavar="N", help="re-run a run whose worker died up to N times (default 3)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -75,7 +75,7 @@ def run(args) -> int:
 
     out_dir = Path(args.out)
     config = {"scenario": str(path), "tables": table, "vary": list(args.vary), "modes": modes, "seed": seed,
-              "rendered": args.rendered, "version": __version__}  # fmt: skip
+              "rendered": args.rendered, "version": __version__}
     digest = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()
     columns = run_columns(varies)
     try:
@@ -85,7 +85,7 @@ def run(args) -> int:
     old_columns, old_rows = read_runs_csv(out_dir / "runs.csv")
     if old_rows and (previous != digest or old_columns != columns):
         raise InputError(f"{out_dir}: holds the runs of another sweep (another scenario, --vary, --modes, --seed or --rendered); "
-                         "give another --out, or delete it")  # fmt: skip
+                         "give another --out, or delete it")
     done: dict = {(r["sample"], r["mode"]): r for r in old_rows}
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "sweep.json").write_text(json.dumps(config | {"digest": digest}, indent=1), encoding="utf-8")
@@ -94,7 +94,7 @@ def run(args) -> int:
     todo = [(k, m) for k in samples for m in modes if keep_log or (str(k), m) not in done]
     loop = "rendered" if args.rendered else "geometry-only"
     print(f"sweep: {path.name}, {len(samples)} samples x {len(modes)} modes ({', '.join(modes)}), {loop}, seed {seed}; "
-          f"{len(samples) * len(modes) - len(todo)} runs already done -> {out_dir}")  # fmt: skip
+          f"{len(samples) * len(modes) - len(todo)} runs already done -> {out_dir}")
     failures: list[str] = []
     order = {m: i for i, m in enumerate(modes)}
 

@@ -55,8 +55,21 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["OK", "OUTSIDE", "NO_CROSSING", "LOW_CONTRAST", "NOT_FLAT", "NOT_A_STEP", "SKIPPED", "TREND_SIGMAS", "NOISE_FLOOR", "scan_edges", "noise_samples",
-           "fit_line_kernel", "fit_location_kernel"]
+__all__ = [
+    "OK",
+    "OUTSIDE",
+    "NO_CROSSING",
+    "LOW_CONTRAST",
+    "NOT_FLAT",
+    "NOT_A_STEP",
+    "SKIPPED",
+    "TREND_SIGMAS",
+    "NOISE_FLOOR",
+    "scan_edges",
+    "noise_samples",
+    "fit_line_kernel",
+    "fit_location_kernel",
+]
 
 #: Flags of a scan line.
 OK, OUTSIDE, NO_CROSSING, LOW_CONTRAST, NOT_FLAT, NOT_A_STEP, SKIPPED = 0, 1, 2, 3, 4, 5, 6
@@ -71,8 +84,9 @@ NOISE_FLOOR = 0.002
 
 
 @numba.njit(cache=True, nogil=True)
-def scan_edges(img, lines, centers, skip, sign, radius, window, levels, max_spread, relative_contrast, noise_dark, noise_bright,
-               pos, contrast, blur, flag):  # fmt: skip
+def scan_edges(
+    img, lines, centers, skip, sign, radius, window, levels, max_spread, relative_contrast, noise_dark, noise_bright, pos, contrast, blur, flag
+):
     """Sub-pixel edge positions along rows of ``img`` (see the module docstring).
 
     After all lines are scanned, lines whose contrast is below

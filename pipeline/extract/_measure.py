@@ -323,7 +323,7 @@ def _scan(image, rows: bool, y, x_pred, sign: int, radius: float, window: int, p
     if m:
         K.scan_edges(img, lines, np.ascontiguousarray(x_pred, dtype=np.float64), skip, sign, float(radius), int(window),
                      int(params.levels_px), float(params.max_spread), _RELATIVE_CONTRAST, float(noise[0]), float(noise[1]), pos, con,
-                     blur, flag)  # fmt: skip
+                     blur, flag)
     counts = np.bincount(flag, minlength=K.SKIPPED + 1)
     good = flag == K.OK
     return y[good], pos[good], blur[good], int(counts[K.OUTSIDE]), int(counts[K.SKIPPED])

@@ -145,7 +145,7 @@ class ExtractStage:
         for cam, image in images.items():
             if image is not None:
                 measured[cam] = measure_view(image, cal.cameras[cam], priors, diameters_um=self._known, params=self.params,
-                                             blur_px=blur_before[cam], found=found.get(cam))  # fmt: skip
+                                             blur_px=blur_before[cam], found=found.get(cam))
         caps: dict[str, dict] = {cam: {} for cam in _CAMERAS}
         for name in OBJECTS:
             limbs = {cam: measured[cam][name].limbs for cam in _CAMERAS if measured[cam] is not None}
@@ -160,7 +160,7 @@ class ExtractStage:
                     axis = None
                 if axis is not None:
                     views = {cam: (lb.phi_rad, 2.0 * lb.half_width_px, None if lb.half_width_std_px is None else 2.0 * lb.half_width_std_px)
-                             for cam, lb in limbs.items()}  # fmt: skip
+                             for cam, lb in limbs.items()}
                     est = diameter_from_views(cal, axis, views)
                     diameter = est[0] if est is not None else None
             prior = priors[name]
@@ -177,7 +177,7 @@ class ExtractStage:
                 features = unavailable_features("missing_frame")
             else:
                 features = finish_view(images[cam], cal.cameras[cam], measured[cam], caps[cam], params=self.params,
-                                       blur_px=blur[cam])  # fmt: skip
+                                       blur_px=blur[cam])
             # the blur goes on with the features, for the next step's area window
             carried = {name: dataclasses.replace(f, blur_px=blur[cam].get(name)) for name, f in features.items()}
             messages.append(FeaturesMessage(step.t_ns, step.frame, carried))

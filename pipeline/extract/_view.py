@@ -244,7 +244,7 @@ def measure_view(
 
 
 def detect_views(images: Mapping, calibration, *, diameters_um: Mapping[str, float | None] | None = None,
-                 params: ExtractParams = ExtractParams()) -> dict[str, dict[str, ViewOutline | None]]:  # fmt: skip
+                 params: ExtractParams = ExtractParams()) -> dict[str, dict[str, ViewOutline | None]]:
     """The first detection of a and b over both views (:func:`pipeline.extract.pair_views`).
 
     Parameters
@@ -274,7 +274,7 @@ def detect_views(images: Mapping, calibration, *, diameters_um: Mapping[str, flo
 
 
 def _measure_one(image, guess: ViewOutline, others: list, params: ExtractParams, window: int, radius: float, detected: bool,
-                 noise) -> ViewMeasurement:  # fmt: skip
+                 noise) -> ViewMeasurement:
     """One object's limbs near ``guess``, with the status of a failure (blocked, out of view, no edges)."""
     limbs, records = measure_limbs(image, guess, others, params.measure, window=window, radius=radius, noise=noise)
     if limbs is not None:
@@ -304,7 +304,7 @@ def _detected(image, guess: ViewOutline, others: list, params: ExtractParams, wi
     lb = m.limbs
     end = lb.point_px + float((guess.end_px - lb.point_px) @ lb.t) * lb.t  # the detection's tip, on the measured axis
     refined = _measure_one(image, flat_outline(end, lb.t, lb.half_width_px), others, params, window_for_blur(lb.blur_px),
-                           params.measure.search_px, True, noise)  # fmt: skip
+                           params.measure.search_px, True, noise)
     return refined if refined.limbs is not None else m
 
 

@@ -39,13 +39,13 @@ from typing import NamedTuple
 
 import numpy as np
 import zstandard
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
-from google.protobuf.message import DecodeError
 from mcap_protobuf.decoder import DecoderFactory
 
 from microservo.errors import (
@@ -66,7 +66,7 @@ __all__ = ["Run", "Salvage", "TopicInfo", "LoggedMessage", "open_run"]
 
 _MAGIC = b"\x89MCAP0\r\n"
 _PROTOBUF_SCHEMAS = {"foxglove.RawImage", "foxglove.CompressedImage", "foxglove.ImageAnnotations", "foxglove.SceneUpdate",
-                     "foxglove.FrameTransforms"}  # fmt: skip
+                     "foxglove.FrameTransforms"}
 _IMAGE_DTYPES = {"mono8": np.dtype(np.uint8), "8UC1": np.dtype(np.uint8), "mono16": np.dtype("<u2"), "16UC1": np.dtype("<u2")}
 
 
@@ -108,7 +108,7 @@ class Salvage:
 
     def __str__(self) -> str:
         return (f"no valid footer: salvaged {self.messages} messages from {self.chunks} complete chunks; "
-                f"stopped at byte {self.stopped_at} of {self.size}: {self.reason}")  # fmt: skip
+                f"stopped at byte {self.stopped_at} of {self.size}: {self.reason}")
 
 
 class LoggedMessage(NamedTuple):
@@ -189,7 +189,7 @@ class Run:
             info = self.topics[name]
             if not _decodable(info.schema_name, info.schema_encoding, info.message_encoding):
                 raise UnknownSchemaError(self.path, f"topic {name!r} has schema {info.schema_name!r} "
-                                         f"({info.schema_encoding}/{info.message_encoding}), which microservo does not decode")  # fmt: skip
+                                         f"({info.schema_encoding}/{info.message_encoding}), which microservo does not decode")
         return topics
 
     def decodable_topics(self) -> list[str]:
@@ -199,7 +199,7 @@ class Run:
         return sorted(names, key=lambda n: (order.index(n) if n in order else len(order), n))
 
     def raw_messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
-                     end_ns: int | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:  # fmt: skip
+                     end_ns: int | None = None) -> Iterator[tuple[Schema | None, Channel, Message]]:
         """``(schema, channel, message)`` records in log-time order, undecoded (``message.log_time`` is the record's own).
 
         ``topics`` None means every topic; ``start_ns`` (inclusive) and ``end_ns``
@@ -237,7 +237,7 @@ class Run:
             self.problems.extend(scan.damaged)
 
     def messages(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
-                 end_ns: int | None = None) -> Iterator[LoggedMessage]:  # fmt: skip
+                 end_ns: int | None = None) -> Iterator[LoggedMessage]:
         """Decoded messages in log-time order.
 
         ``topics`` None means every decodable topic; named topics are checked
@@ -255,7 +255,7 @@ class Run:
             yield LoggedMessage(channel.topic, message.log_time - base, value)
 
     def steps(self, topics: Iterable[str] | None = None, start_ns: int | None = None,
-              end_ns: int | None = None) -> Iterator[Step]:  # fmt: skip
+              end_ns: int | None = None) -> Iterator[Step]:
         """The log as :class:`~pipeline.loop.Step` s: the messages sharing a log time form one step.
 
         A step's frame is the ``frame`` of its JSON messages; a step holding
@@ -336,7 +336,7 @@ def _image(msg) -> np.ndarray:
     row = msg.width * dtype.itemsize
     if msg.step < row or len(msg.data) != msg.step * msg.height:
         raise ValueError(f"image of {msg.width}x{msg.height} {msg.encoding}: expected {msg.height} rows of "
-                         f"step >= {row} bytes, found step {msg.step} and {len(msg.data)} bytes")  # fmt: skip
+                         f"step >= {row} bytes, found step {msg.step} and {len(msg.data)} bytes")
     rows = np.frombuffer(msg.data, dtype=np.uint8).reshape(msg.height, msg.step)[:, :row]
     return rows.view(dtype).reshape(msg.height, msg.width)
 
@@ -444,7 +444,7 @@ def _open_salvaged(path: Path, size: int) -> Run:
         end_ns = message.log_time if end_ns is None else max(end_ns, message.log_time)
     if not counts:
         raise TruncatedLogError(path, f"no valid footer and no complete message: stopped at byte {scan.stopped_at} "
-                                      f"of {size}: {scan.reason}")  # fmt: skip
+                                      f"of {size}: {scan.reason}")
     topics = {name: _topic_info(s, c, counts[name]) for name, (s, c) in channels.items()}
     salvage = Salvage(sum(counts.values()), scan.chunks, scan.stopped_at, size, scan.reason)
     run = Run(path, topics, scan.metadata, scan.attachments, salvage, start_ns, end_ns)
@@ -508,7 +508,7 @@ class _Scan:
                     records = _parse(opcode, body)
                 except (McapError, zstandard.ZstdError, struct.error, ValueError, UnicodeDecodeError, EOFError) as exc:
                     self.damaged.append(f"{self.path}: {name} record at byte {offset} is damaged and was skipped: "
-                                        f"{exc or type(exc).__name__}")  # fmt: skip
+                                        f"{exc or type(exc).__name__}")
                     records = []
                 if opcode == Opcode.CHUNK and records:
                     self.chunks += 1
@@ -551,7 +551,7 @@ def _parse(opcode: int, body: bytes) -> list:
         return breakup_chunk(Chunk.read(stream), validate_crc=True)
     readers = {Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read, Opcode.METADATA: Metadata.read,
                Opcode.ATTACHMENT: Attachment.read, Opcode.DATA_END: DataEnd.read, Opcode.FOOTER: Footer.read,
-               Opcode.HEADER: Header.read}  # fmt: skip
+               Opcode.HEADER: Header.read}
     if opcode == Opcode.MESSAGE:
         return [Message.read(stream, len(body))]
     if opcode in readers:

@@ -100,7 +100,7 @@ def recover(path, out, *, overwrite: bool = False) -> Recovery:
         raise
     os.replace(partial, out)
     return Recovery(count, len(scan.channels), scan.chunks, run.salvage is None, scan.stopped_at, path.stat().st_size,
-                    scan.reason, tuple(scan.damaged))  # fmt: skip
+                    scan.reason, tuple(scan.damaged))
 
 
 def _write(scan: _Scan, out: Path) -> int:

@@ -215,7 +215,7 @@ def rerun(
             **(note or {}),
         }
         writer = RunWriter(out, config=config, calibration=run.calibration, attachments=run.attachments,
-                           metadata=metadata, overwrite=overwrite, time_base_ns=run.time_base_ns)  # fmt: skip
+                           metadata=metadata, overwrite=overwrite, time_base_ns=run.time_base_ns)
 
     def sink(step: Step) -> None:
         expected = logged.pop(step.t_ns)

@@ -154,24 +154,36 @@ def scene_update(
         centre_um = np.asarray(p.end_center_um) + 0.5 * length_um * np.asarray(p.axis)
         size = Vector3(x=p.diameter_um * SCENE_UNITS_PER_UM, y=p.diameter_um * SCENE_UNITS_PER_UM, z=length_um * SCENE_UNITS_PER_UM)
         cylinder = CylinderPrimitive(pose=_pose(centre_um, (0, 0, 1), p.axis), size=size, bottom_scale=1.0, top_scale=1.0, color=_COLORS[name])
-        entities.append(SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id=name, metadata=_UNITS, cylinders=[cylinder]))
+        entities.append(
+            SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id=name, metadata=_UNITS, cylinders=[cylinder])
+        )
     if collision is not None and collision.contact_point_um is not None and "a" in ok:
         point_um = np.asarray(ok["a"].end_center_um) + np.asarray(collision.contact_point_um)
         d = 0.1 * ok["a"].diameter_um * SCENE_UNITS_PER_UM
         sphere = SpherePrimitive(pose=_pose(point_um, (0, 0, 1), (0, 0, 1)), size=Vector3(x=d, y=d, z=d), color=_CONTACT)
-        entities.append(SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id="contact", metadata=_UNITS, spheres=[sphere]))
+        entities.append(
+            SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id="contact", metadata=_UNITS, spheres=[sphere])
+        )
     if control is not None:
         arrows = []
         for u, color in ((control.u_a, _U_A), (control.u_d, _U_D)):
             length_um = ARROW_SECONDS * float(np.linalg.norm(u))
             if length_um > 0:
                 scale = length_um * SCENE_UNITS_PER_UM
-                arrows.append(ArrowPrimitive(
-                    pose=_pose(control.state.end_center_um, (1, 0, 0), u), shaft_length=0.8 * scale,
-                    shaft_diameter=0.05 * scale, head_length=0.2 * scale, head_diameter=0.12 * scale, color=color,
-                ))  # fmt: skip
+                arrows.append(
+                    ArrowPrimitive(
+                        pose=_pose(control.state.end_center_um, (1, 0, 0), u),
+                        shaft_length=0.8 * scale,
+                        shaft_diameter=0.05 * scale,
+                        head_length=0.2 * scale,
+                        head_diameter=0.12 * scale,
+                        color=color,
+                    )
+                )
         if arrows:
-            entities.append(SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id="commands", metadata=_UNITS, arrows=arrows))
+            entities.append(
+                SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id="commands", metadata=_UNITS, arrows=arrows)
+            )
     return SceneUpdate(deletions=[SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletionType.All)], entities=entities)
 
 
@@ -187,21 +199,29 @@ def image_annotations(features: FeaturesMessage, log_time_ns: int) -> ImageAnnot
         solid = _SOLID[name]
         if f.edges:
             ends = [Point2(x=u, y=v) for e in f.edges for (u, v) in (e.p0_px, e.p1_px)]
-            points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineList, points=ends, outline_color=solid, thickness=3.0,
-                                           fill_color=_CLEAR))  # fmt: skip
+            points.append(
+                PointsAnnotation(
+                    timestamp=stamp, type=PointsAnnotationType.LineList, points=ends, outline_color=solid, thickness=3.0, fill_color=_CLEAR
+                )
+            )
         if len(f.edges) == 2:
             (a0, a1), (b0, b1) = ((e.p0_px, e.p1_px) for e in f.edges)
             axis = [Point2(x=(a0[0] + b0[0]) / 2, y=(a0[1] + b0[1]) / 2), Point2(x=(a1[0] + b1[0]) / 2, y=(a1[1] + b1[1]) / 2)]
-            points.append(PointsAnnotation(timestamp=stamp, type=PointsAnnotationType.LineList, points=axis, outline_color=solid, thickness=1.5,
-                                           fill_color=_CLEAR))  # fmt: skip
+            points.append(
+                PointsAnnotation(
+                    timestamp=stamp, type=PointsAnnotationType.LineList, points=axis, outline_color=solid, thickness=1.5, fill_color=_CLEAR
+                )
+            )
         label_at = Point2(x=10.0, y=30.0 + 40.0 * OBJECTS.index(name))
         if f.end_point_px is not None:
             u, v = f.end_point_px
-            circles.append(CircleAnnotation(timestamp=stamp, position=Point2(x=u, y=v), diameter=20.0, thickness=3.0, outline_color=solid,
-                                            fill_color=_CLEAR))
+            circles.append(
+                CircleAnnotation(timestamp=stamp, position=Point2(x=u, y=v), diameter=20.0, thickness=3.0, outline_color=solid, fill_color=_CLEAR)
+            )
             label_at = Point2(x=u + 15.0, y=v - 15.0)
-        texts.append(TextAnnotation(timestamp=stamp, position=label_at, text=f"{name}: {f.status}", font_size=28.0, text_color=solid,
-                                    background_color=_CLEAR))  # fmt: skip
+        texts.append(
+            TextAnnotation(timestamp=stamp, position=label_at, text=f"{name}: {f.status}", font_size=28.0, text_color=solid, background_color=_CLEAR)
+        )
     return ImageAnnotations(circles=circles, points=points, texts=texts)
 
 
@@ -251,7 +271,13 @@ def frame_transforms(calibration, log_time_ns: int) -> FrameTransforms | None:
         z = np.cross(x, y)
         centre_um = inverse @ ((size - 1.0) / 2.0 - origin_px)  # pixel centres at integers
         qx, qy, qz, qw = Rotation.from_matrix(np.column_stack([x, y, z])).as_quat().tolist()
-        transforms.append(FrameTransform(timestamp=stamp, parent_frame_id="world", child_frame_id=f"cam_{name}",
-                                         translation=_vec3(centre_um), rotation=Quaternion(x=qx, y=qy, z=qz, w=qw)))  # fmt: skip
+        transforms.append(
+            FrameTransform(
+                timestamp=stamp,
+                parent_frame_id="world",
+                child_frame_id=f"cam_{name}",
+                translation=_vec3(centre_um),
+                rotation=Quaternion(x=qx, y=qy, z=qz, w=qw),
+            )
+        )
     return FrameTransforms(transforms=transforms) if transforms else None
-

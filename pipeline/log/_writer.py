@@ -265,7 +265,7 @@ class RunWriter:
         unknown = [t for t in step.messages if t not in TOPICS or t in DERIVED_TOPICS]
         if unknown:
             raise ValueError(f"step.messages: topic {unknown[0]!r} is not one a stage writes (expected some of "
-                             f"{', '.join(t for t in TOPICS if t not in DERIVED_TOPICS)})")  # fmt: skip
+                             f"{', '.join(t for t in TOPICS if t not in DERIVED_TOPICS)})")
         first = self._last_t_ns is None
         base = self.time_base_ns
         if base is None:
@@ -329,11 +329,11 @@ def _small_messages(step: Step, time_base_ns: int = 0) -> list[tuple[str, object
             raise ValueError(f"step.messages[{topic!r}]: expected a {record.__name__}, got {type(message).__name__}")
         if message.t_ns != step.t_ns or message.frame != step.frame:
             raise ValueError(f"step.messages[{topic!r}]: expected t_ns={step.t_ns}, frame={step.frame} as its step, "
-                             f"got t_ns={message.t_ns}, frame={message.frame}")  # fmt: skip
+                             f"got t_ns={message.t_ns}, frame={message.frame}")
     m = step.messages
     log_time = time_base_ns + step.t_ns
     small.update((annotations, image_annotations(m[features], log_time))
-                 for features, (annotations, image) in _OVERLAYS.items() if features in m and image in m)  # fmt: skip
+                 for features, (annotations, image) in _OVERLAYS.items() if features in m and image in m)
     poses = m.get("/pose/filtered") or m.get("/truth") or m.get("/pose/raw")
     if poses is not None or "/collision" in m or "/control" in m:
         small["/scene"] = scene_update(poses, m.get("/collision"), m.get("/control"), log_time)
@@ -360,7 +360,7 @@ def _raw_image(topic: str, pixels, log_time_ns: int) -> RawImage:
     return RawImage(
         timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", width=width, height=height,
         encoding=_IMAGE_ENCODINGS[pixels.dtype], step=width * pixels.itemsize, data=data,
-    )  # fmt: skip
+    )
 
 
 def _channel(topic: str, context: foxglove.Context, *, compressed: bool = False):
@@ -371,5 +371,5 @@ def _channel(topic: str, context: foxglove.Context, *, compressed: bool = False)
     if compressed:
         return CompressedImageChannel(topic, context=context)
     typed = {"foxglove.RawImage": RawImageChannel, "foxglove.ImageAnnotations": ImageAnnotationsChannel,
-             "foxglove.SceneUpdate": SceneUpdateChannel, "foxglove.FrameTransforms": FrameTransformsChannel}  # fmt: skip
+             "foxglove.SceneUpdate": SceneUpdateChannel, "foxglove.FrameTransforms": FrameTransformsChannel}
     return typed[t.schema_name](topic, context=context)

@@ -84,7 +84,9 @@ def _image(kind: str, msg) -> tuple[np.ndarray, bytes | None, int]:
     if isinstance(msg, dict):  # foxglove JSON: bytes as base64
         data = base64.b64decode(msg.get("data", ""))
         if kind == "foxglove.RawImage":
-            image, bits = raw_to_grey(data, str(msg.get("encoding", "")), int(msg.get("width", 0)), int(msg.get("height", 0)), int(msg.get("step", 0)))
+            image, bits = raw_to_grey(
+                data, str(msg.get("encoding", "")), int(msg.get("width", 0)), int(msg.get("height", 0)), int(msg.get("step", 0))
+            )
             return image, None, bits
         return _compressed(data, str(msg.get("format", "")))
     if kind == "foxglove.RawImage":
@@ -155,8 +157,10 @@ class _PairedTopics(ClosingSource):
         raise NotImplementedError
 
     def describe(self) -> SourceDescription:
-        cameras = {cam: CameraDescription(f"{self.topics[cam]} ({self.types[cam]}, {self.counts[cam]} messages)", self.counts[cam], self.bits[cam])
-                   for cam in CAMERAS}  # fmt: skip
+        cameras = {
+            cam: CameraDescription(f"{self.topics[cam]} ({self.types[cam]}, {self.counts[cam]} messages)", self.counts[cam], self.bits[cam])
+            for cam in CAMERAS
+        }
         pairs = sum(1 for s in self.slots if s.status == "ok")
         unpaired = {cam: sum(1 for s in self.slots if s.status == "unpaired" and cam in s.members) for cam in CAMERAS}
         return SourceDescription(self.kind, str(self.path), cameras, "header stamps", self.interval_s, pairs, unpaired, self.calibration)
@@ -315,8 +319,10 @@ class McapSource(_PairedTopics):
                 raise SourceError(f"{self._file.name}: not a readable MCAP file: no message could be read")
             return {t: (k, n, e) for t, (k, n, e) in counts.items()}
         stats = summary.statistics.channel_message_counts if summary.statistics is not None else {}
-        return {ch.topic: (summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "?", stats.get(cid), ch.message_encoding)
-                for cid, ch in summary.channels.items()}  # fmt: skip
+        return {
+            ch.topic: (summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "?", stats.get(cid), ch.message_encoding)
+            for cid, ch in summary.channels.items()
+        }
 
     def _iter(self, topics: list[str] | None):
         """``(schema, channel, message)`` from the start, in log-time order; a damaged end stops it quietly (what came before is kept)."""

@@ -57,7 +57,7 @@ class CaptureSource(ClosingSource):
         counts = [s.count for s in self._streams.values() if s.count is not None]
         pairs = min(counts) if len(counts) == 2 else None
         return SourceDescription("capture", f"{self.targets['i']!r}, {self.targets['j']!r}", cameras, clock, 1.0 / fps if fps else None,
-                                 pairs, calibration=self.calibration)  # fmt: skip
+                                 pairs, calibration=self.calibration)
 
     def frames(self) -> Iterator[Frame]:
         """Pairs as the cameras deliver them, until one stops (:attr:`stopped` then says which)."""

@@ -279,7 +279,7 @@ class FilesSource(ClosingSource):
                 other = self._cams["j" if cam == "i" else "i"]
                 ended = f" ({other.stream.truncated})" if isinstance(other, _Video) and other.stream.truncated else ""
                 yield Frame(k, self._time(k, got), status="unpaired",
-                            detail=f"{item[4]}: camera {cam}'s frame {k} has no frame of the other camera{ended}")  # fmt: skip
+                            detail=f"{item[4]}: camera {cam}'s frame {k} has no frame of the other camera{ended}")
                 k += 1
                 continue
             t_ns = self._time(k, got)

@@ -94,7 +94,7 @@ _RAW_ENCODINGS = {
     "bgr8": (3, 1, "bgr"), "rgb8": (3, 1, "rgb"), "bgra8": (4, 1, "bgr"), "rgba8": (4, 1, "rgb"),
     "8uc3": (3, 1, "bgr"), "8uc4": (4, 1, "bgr"), "bgr16": (3, 2, "bgr"), "rgb16": (3, 2, "rgb"),
     "bgra16": (4, 2, "bgr"), "rgba16": (4, 2, "rgb"), "16uc3": (3, 2, "bgr"), "16uc4": (4, 2, "bgr"),
-}  # fmt: skip
+}
 _BAYER_ENCODING = re.compile(r"bayer_(rggb|bggr|gbrg|grbg)(8|16)")
 
 

@@ -83,11 +83,11 @@ def open_source(
         return (BagSource if bag else McapSource)(path, topic_i, topic_j, calibration=calibration)
     if topics:
         raise SourceError(f"{path}: {' and '.join(topics)} name the topics of a ROS 2 bag (a folder with metadata.yaml) or an .mcap file; "
-                          "this is neither")  # fmt: skip
+                          "this is neither")
     if path.is_file():
         hint = " (a rosbag2 storage file: pass the bag's folder)" if path.suffix.lower() == ".db3" else ""
         raise SourceError(f"{path}: expected a folder (a recording, or camera files with --cam-i/--cam-j), a ROS 2 bag folder "
-                          f"or an .mcap file{hint}")  # fmt: skip
+                          f"or an .mcap file{hint}")
     if cams:
         if cam_i is None or cam_j is None:
             raise SourceError(f"{path}: name both cameras: --cam-i PATH --cam-j PATH (relative to the folder)")
@@ -104,4 +104,4 @@ def open_source(
             raise SourceError(f"{path}: --fps: a recording folder's frame times are frames.csv's t_ns")
         return RecordingSource(open_recording(path, calibration=calibration), workers=workers)
     raise SourceError(f"{path}: not a recording folder (no frames.csv): name each camera's images with --cam-i PATH --cam-j PATH "
-                      f"(relative to the folder); it holds:\n{folder_holdings(path)}")  # fmt: skip
+                      f"(relative to the folder); it holds:\n{folder_holdings(path)}")

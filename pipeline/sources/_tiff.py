@@ -82,7 +82,7 @@ class TiffPages:
         if isinstance(ij.get("images"), int) and ij["images"] > len(self._pages):  # ImageJ's files over 4 GB: one page, then raw data
             self._tif.close()
             raise SourceError(f"{label}: an ImageJ stack of {ij['images']} images in {len(self._pages)} page(s) (written without a page per "
-                              "image, as ImageJ does above 4 GB): not read; save it as an image sequence or an OME-TIFF")  # fmt: skip
+                              "image, as ImageJ does above 4 GB): not read; save it as an image sequence or an OME-TIFF")
         self.count = len(self._pages)
         self.times_ns, self.time_base = self._times(ome, ij)
         mm = self._page_metadata(0) or {}

@@ -26,7 +26,7 @@ IDEAL_J = np.array([[0, S, 0], [0, 0, -S]])
 rigs = st.builds(
     lambda rot, skew, cc, seed: rig_calibration(1.0, errors=RigErrors(rot, skew, skew, cc), seed=seed),
     st.floats(0, 2), st.floats(0, 0.01), st.floats(0, 0.01), st.integers(0, 2**16),
-)  # fmt: skip
+)
 points = st.lists(st.floats(-5000, 5000), min_size=3, max_size=3).map(np.array)
 
 

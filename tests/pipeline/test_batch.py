@@ -56,7 +56,7 @@ def test_batch_over_three_recordings_equals_three_process_runs(ray_cluster, run_
     summary = summary_of(tmp_path / "batch")
     for rec in recordings:
         code, _, err = run_cli("process", rec, "--out", tmp_path / f"{rec.name}.mcap", "--csv", tmp_path / f"{rec.name}.csv",
-                               "--quiet", "--image-every", "3")  # fmt: skip
+                               "--quiet", "--image-every", "3")
         assert code == 0, err
         assert (tmp_path / "batch" / rec.name / "poses.csv").read_bytes() == (tmp_path / f"{rec.name}.csv").read_bytes()
         row = summary[rec.name]

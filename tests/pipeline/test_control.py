@@ -109,9 +109,9 @@ def test_the_barrier_plans_through_the_stage_lag():
     rep = detect(Cylinder((0, 0, 0), DA, 4000), Cylinder(state[:3], axis_from_tilt(state[3:]), 5000))
     approaching = np.array([-200.0, 0, 0, 0, 0])
     no_lag = control_step(state, approaching, desired, rep, axis_a=DA, diameter_a_um=4000,
-                          config=ControlConfig(mode="avoid", stage_lag_s=0.0))  # fmt: skip
+                          config=ControlConfig(mode="avoid", stage_lag_s=0.0))
     lagged = control_step(state, approaching, desired, rep, axis_a=DA, diameter_a_um=4000,
-                          config=ControlConfig(mode="avoid", stage_lag_s=0.3))  # fmt: skip
+                          config=ControlConfig(mode="avoid", stage_lag_s=0.3))
     assert no_lag.u[0] == pytest.approx(-50.0)  # the lag-free condition: approach at alpha (h - m) = 5 * 10 µm/s
     # through the lag (worked by hand): over tau b moves f_pv v + b_p u along +x; it may use (1 - e^(-alpha tau)) h
     f_pv, b_p = 0.3 * (1 - np.exp(-1.0)), 0.3 * np.exp(-1.0)

@@ -124,18 +124,18 @@ def test_a_cluster_is_joined_by_address_with_the_project_shipped(ray_cluster, tm
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"} | {"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}  # a loopback head
     head = subprocess.Popen([str(RAY), "start", "--head", "--block", "--node-ip-address", "127.0.0.1", "--port", str(port),
                              "--num-cpus", "2", "--include-dashboard", "false", "--disable-usage-stats"],
-                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+                            cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         # a driver in its own process (this one already has its local cluster), joining by RAY_ADDRESS, started outside
         # the project's folder (Ray puts the driver's working directory on the workers' path): where workers import pipeline
         probe = ("import importlib.util; from pipeline.engine import connect, run_tasks\n"
                  "with connect() as c:\n"
                  "    got = {}; run_tasks(importlib.util.find_spec, [('pipeline',)], got.__setitem__, progress=False)\n"
-                 "    print(c); print(got[0].origin)\n")  # fmt: skip
+                 "    print(c); print(got[0].origin)\n")
         deadline = time.monotonic() + 120
         while True:
             done = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env | {"RAY_ADDRESS": f"127.0.0.1:{port}"},
-                                  capture_output=True, text=True, timeout=300)  # fmt: skip
+                                  capture_output=True, text=True, timeout=300)
             if done.returncode == 0 or time.monotonic() > deadline:
                 break
             time.sleep(1)  # the head is still starting
@@ -147,9 +147,9 @@ def test_a_cluster_is_joined_by_address_with_the_project_shipped(ray_cluster, tm
         scenario = tmp_path / "short.toml"
         scenario.write_text((ROOT / "data/scenarios/paper-experiment.toml").read_text().replace("duration_s = 20.0", "duration_s = 1.0"))
         argv = ["-m", "pipeline", "sweep", str(scenario), "--samples", "3", "--modes", "detach,avoid", "--quiet",
-                "--vary", "objects.b.end_center_um=box([-1500,-1500,-1000],[1500,1500,1000])"]  # fmt: skip
+                "--vary", "objects.b.end_center_um=box([-1500,-1500,-1000],[1500,1500,1000])"]
         joined = subprocess.run([sys.executable, *argv, "--out", str(tmp_path / "joined"), "--address", f"127.0.0.1:{port}"],
-                                cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)  # fmt: skip
+                                cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
         assert joined.returncode == 0, joined.stderr
         assert f"head 127.0.0.1:{port}" in joined.stdout
         code, _, err = run_cli(*argv[2:], "--out", tmp_path / "local")  # this session's local cluster
@@ -164,7 +164,7 @@ def test_a_cluster_is_joined_by_address_with_the_project_shipped(ray_cluster, tm
     ("127.0.0.1:1", "no Ray head answers there"),
     ("nonsense", "expected HOST:PORT"),
     ("ray://127.0.0.1:10001", "Ray Client addresses are not supported"),
-])  # fmt: skip
+])
 def test_a_wrong_address_is_refused_at_once(run_cli, tmp_path, address, message):
     code, _, err = run_cli("batch", SAMPLE, "--out", tmp_path / "out", "--address", address)
     assert code == 2 and message in err and "Traceback" not in err

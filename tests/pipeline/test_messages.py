@@ -34,7 +34,7 @@ def poses(t_ns=1_000, frame=3, cov=None):
     return PosesMessage(t_ns, frame, {
         "a": ObjectPose((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), 4000.0, "ok", cov),
         "b": ObjectPose(None, None, 5000.0, "missing"),
-    })  # fmt: skip
+    })
 
 
 def examples():
@@ -42,14 +42,14 @@ def examples():
     feats = FeaturesMessage(7, 1, {
         "a": ObjectFeatures("ok", (Edge((10.0, 20.0), (10.0, 200.0), 0.3), Edge((50.0, 20.0), (50.0, 200.0), 0.25)), 0.01, (30.0, 20.0), 40.0),
         "b": ObjectFeatures("out_of_view", (), None, None, None),
-    })  # fmt: skip
+    })
     collision = CollisionMessage(
         7, 1, "ok", 3, False, 12.5, None, (1.0, 0.0, 0.0), (2000.0, 0.0, 0.0), (2012.5, 0.0, 0.0), "lateral", "lateral",
         {name: (float(k) if k < 4 else None) for k, name in enumerate(PARAM_NAMES)},
     )
     body = BodyState((1.0, 2.0, 3.0), (0.0, 0.0, 1.0))
     control = ControlMessage(7, 1, "detach", body, body, BodyState((0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
-                             (1.0, 0.0, 0.0), (0.0, 2.0, 0.0), (1.0, 2.0, 0.0), True)  # fmt: skip
+                             (1.0, 0.0, 0.0), (0.0, 2.0, 0.0), (1.0, 2.0, 0.0), True)
     stage = StageMessage(7, 1, "ok", StageState((1.0, 2.0, 3.0), (0.0, 0.0, 0.0)), StageState((1.0, 2.0, 3.5), (0.1, 0.0, 0.0)))
     return [poses(cov=tuple(float(k) for k in range(36))), feats, collision, control, stage]
 
@@ -62,7 +62,7 @@ def test_json_round_trip_through_text(message):
 
 @settings(max_examples=60, deadline=None)
 @given(t_ns=st.integers(0, 2**63 - 1), frame=st.integers(0, 10**9), end=vec3, axis=vec3, diameter=finite,
-       cov=st.none() | st.tuples(*[finite] * 36))  # fmt: skip
+       cov=st.none() | st.tuples(*[finite] * 36))
 def test_poses_round_trip_any_finite_values(t_ns, frame, end, axis, diameter, cov):
     m = PosesMessage(t_ns, frame, {"a": ObjectPose(end, axis, diameter, "ok", cov), "b": ObjectPose(None, None, None, "missing")})
     back = PosesMessage.from_json(json.loads(json.dumps(m.to_json(), allow_nan=False)))
@@ -93,10 +93,10 @@ def test_logs_that_wrote_null_still_read():
     # the form logs had before fields without a value were left out: every nullable field written as null
     old = {"t_ns": 1, "frame": 0, "status": "no_pose_b", "case": None, "contact": None, "clearance_um": None,
            "contact_point_um": None, "normal": None, "witness_a_um": None, "witness_b_um": None, "feature_a": None,
-           "feature_b": None, "params": dict.fromkeys(PARAM_NAMES)}  # fmt: skip
+           "feature_b": None, "params": dict.fromkeys(PARAM_NAMES)}
     assert CollisionMessage.from_json(old) == CollisionMessage.unavailable(t_ns=1, frame=0, status="no_pose_b")
     pose = {"t_ns": 1, "frame": 0, "objects": {n: {"end_center_um": None, "axis": None, "diameter_um": None, "status": "missing"}
-                                               for n in ("a", "b")}}  # fmt: skip
+                                               for n in ("a", "b")}}
     assert PosesMessage.from_json(pose).objects["a"] == ObjectPose(None, None, None, "missing")
 
 
@@ -186,7 +186,7 @@ def test_schema_is_in_the_subset_foxglove_parses(cls):
 
 
 @pytest.mark.parametrize("message", [*examples(), CollisionMessage.unavailable(t_ns=1, frame=0, status="no_pose_a")],
-                         ids=lambda m: type(m).__name__)  # fmt: skip
+                         ids=lambda m: type(m).__name__)
 def test_messages_validate_against_their_schema(message):
     schema = type(message).json_schema()
     Draft202012Validator.check_schema(schema)

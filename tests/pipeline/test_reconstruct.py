@@ -25,7 +25,7 @@ def features(cam, center, axis, diameter=D_UM, *, end=True, cov=1e-4, phi_std=1e
         "ok" if end else "partly_blocked", (), phi, tuple(o.end_px) if end else None, 2 * o.half_width_px,
         end_cov_px=(cov, 0.0, 0.0, cov), phi_std_rad=phi_std, diameter_std_px=0.01,
         axis_point_px=tuple(o.end_px + 300.0 * o.t), axis_offset_std_px=math.sqrt(cov),
-    )  # fmt: skip
+    )
 
 
 def unit(theta_deg, psi_deg):
@@ -35,7 +35,7 @@ def unit(theta_deg, psi_deg):
 
 @settings(max_examples=40, deadline=None)
 @given(theta=st.floats(0.0, 40.0), psi=st.floats(0.0, 360.0), x=st.floats(-2000, 2000), y=st.floats(-2000, 2000),
-       z=st.floats(-1500, 1500), d=st.floats(200.0, 3000.0), down=st.booleans())  # fmt: skip
+       z=st.floats(-1500, 1500), d=st.floats(200.0, 3000.0), down=st.booleans())
 def test_exact_features_give_the_exact_pose(theta, psi, x, y, z, d, down):
     axis = unit(theta, psi) * (-1 if down else 1)
     c = np.array([x, y, z])
@@ -67,7 +67,7 @@ def test_covariance_matches_monte_carlo():
         pi, pj = fi.phi_rad + rng.normal(0, 2e-4), fj.phi_rad + rng.normal(0, 1e-4)
         p = reconstruct_object(RIG, ObjectFeatures("ok", (), pi, tuple(ei), fi.diameter_px, diameter_std_px=0.01, axis_point_px=fi.axis_point_px),
                                ObjectFeatures("ok", (), pj, tuple(ej), fj.diameter_px, diameter_std_px=0.01, axis_point_px=fj.axis_point_px),
-                               max_residual_px=10.0)  # fmt: skip
+                               max_residual_px=10.0)
         samples.append([*p.end_center_um, *p.axis])
     emp = np.cov(np.array(samples).T)
     # 3000 samples: a variance's sampling error is sqrt(2 / 3000) = 2.6 %; 10 % allows for first-order propagation
@@ -85,7 +85,7 @@ def test_statuses_say_why_there_is_no_pose():
     assert reconstruct_object(RIG, missing, missing).status == "missing_frame"
     shifted = features("i", c, axis)
     shifted = ObjectFeatures("ok", (), shifted.phi_rad, (shifted.end_point_px[0], shifted.end_point_px[1] + 5.0), shifted.diameter_px,
-                             end_cov_px=shifted.end_cov_px, axis_point_px=shifted.axis_point_px)  # fmt: skip
+                             end_cov_px=shifted.end_cov_px, axis_point_px=shifted.axis_point_px)
     pose = reconstruct_object(RIG, shifted, good)  # 5 px apart in height: the two views disagree
     assert pose.status == "views_disagree" and pose.end_center_um is None
     neither = reconstruct_object(RIG, features("i", c, axis, end=False), features("j", c, axis, end=False))
@@ -108,9 +108,9 @@ def test_a_view_limited_by_one_limb_or_a_missing_end_gives_its_own_status():
     c, axis = np.array([0.0, 0.0, 300.0]), unit(5.0, 30.0)
     i, j = features("i", c, axis), features("j", c, axis)
     one_limb = ObjectFeatures("one_limb", (), i.phi_rad, i.end_point_px, i.diameter_px, end_cov_px=i.end_cov_px,
-                              phi_std_rad=i.phi_std_rad, axis_point_px=i.axis_point_px, axis_offset_std_px=i.axis_offset_std_px)  # fmt: skip
+                              phi_std_rad=i.phi_std_rad, axis_point_px=i.axis_point_px, axis_offset_std_px=i.axis_offset_std_px)
     no_end = ObjectFeatures("end_not_found", (), j.phi_rad, None, j.diameter_px, phi_std_rad=j.phi_std_rad,
-                            axis_point_px=j.axis_point_px, axis_offset_std_px=j.axis_offset_std_px)  # fmt: skip
+                            axis_point_px=j.axis_point_px, axis_offset_std_px=j.axis_offset_std_px)
     assert reconstruct_object(RIG, one_limb, j).status == "one_limb"
     pose = reconstruct_object(RIG, i, no_end)  # j's end from i's end point and j's axis line
     assert pose.status == "end_not_found"
@@ -123,9 +123,9 @@ def test_an_axis_line_along_the_end_views_unresolved_direction_is_a_status_not_a
     cam_i, cam_j = ideal.cameras["i"], ideal.cameras["j"]
     end_i = tuple(cam_i.origin_px + cam_i.jacobian_px_per_um @ np.array([0.0, 0.0, 300.0]))
     seen = ObjectFeatures("ok", (), 0.1, end_i, 300.0, end_cov_px=(1e-4, 0.0, 0.0, 1e-4), phi_std_rad=1e-5, diameter_std_px=0.01,
-                          axis_point_px=end_i, axis_offset_std_px=0.01)  # fmt: skip
+                          axis_point_px=end_i, axis_offset_std_px=0.01)
     horizontal = ObjectFeatures("partly_blocked", (), math.pi / 2, None, 300.0, phi_std_rad=1e-5, diameter_std_px=0.01,
-                                axis_point_px=tuple(cam_j.origin_px), axis_offset_std_px=0.01)  # fmt: skip
+                                axis_point_px=tuple(cam_j.origin_px), axis_offset_std_px=0.01)
     pose = reconstruct_object(ideal, seen, horizontal)
     assert pose.status == "end_undetermined" and pose.end_center_um is None
 
@@ -152,14 +152,14 @@ def test_the_pose_covariance_is_the_scatter_of_rendered_frames():
         sensor = Sensor(bit_depth=8, full_well_e=20000.0, read_noise_e=float(rng.uniform(80.0, 160.0)), black_level=0.02)
         a = Part(np.array([rng.uniform(-300, 300), rng.uniform(-300, 300), -600.0]), -unit(rng.uniform(0, 15), rng.uniform(0, 360)), D_UM, 2700.0)
         b = Part(np.array([rng.uniform(-400, 400), rng.uniform(-400, 400), rng.uniform(300, 600)]), unit(rng.uniform(0, 15), rng.uniform(0, 360)),
-                 D_UM, 8000.0)  # fmt: skip
+                 D_UM, 8000.0)
         scene = Scene(cal, a, b, optics, sensor, Gripper(2600.0, 700.0, 6000.0, float(rng.uniform(0, 180))), Platform())
         known = {"calibration": calibration_to_dict(cal), "diameter_a_um": D_UM, "diameter_b_um": D_UM}
         stages = build_stages(effective_config({"extract": known, "reconstruct": known}), stop="track")
         out = []
         frames = ((m, render_pair(scene, np.random.default_rng([5, k, m]))) for m in range(3))
         run_loop((Step(m, m * 20_000_000, {"/cam_i/image": p.image_i, "/cam_j/image": p.image_j}) for m, p in frames), stages,
-                 lambda step, out=out: out.append(step.messages["/pose/raw"]))  # fmt: skip
+                 lambda step, out=out: out.append(step.messages["/pose/raw"]))
         for poses in out[1:]:
             for name, part in (("a", a), ("b", b)):
                 pose = poses.objects[name]
@@ -187,7 +187,7 @@ def test_one_end_covariance_matches_monte_carlo():
         aj = np.asarray(fj.axis_point_px) + rng.normal(0, 0.1) * n_j
         p = reconstruct_object(RIG, ObjectFeatures("ok", (), fi.phi_rad, tuple(ei), fi.diameter_px, axis_point_px=fi.axis_point_px),
                                ObjectFeatures("partly_blocked", (), fj.phi_rad, None, fj.diameter_px, axis_point_px=tuple(aj)),
-                               diameter_um=D_UM)  # fmt: skip
+                               diameter_um=D_UM)
         samples.append(p.end_center_um)
     emp = np.cov(np.array(samples).T)
     # 3000 samples: a variance's sampling error is 2.6 %; the one-end solution is linear in its inputs, so 10 % is ample

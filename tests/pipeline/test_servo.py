@@ -153,7 +153,7 @@ def test_a_short_rendered_run_goes_through_every_stage_and_replays_without_a_dif
     summary = run_servo(scenario, log, render=render, progress=False)
     run = open_run(log)
     for topic in ("/cam_i/image", "/cam_j/image", "/cam_i/features", "/cam_j/features", "/cam_i/annotations",
-                  "/pose/raw", "/pose/filtered", "/collision", "/control", "/stage", "/truth", "/scene"):  # fmt: skip
+                  "/pose/raw", "/pose/filtered", "/collision", "/control", "/stage", "/truth", "/scene"):
         assert run.topics[topic].count == summary.steps == 20, topic
     # the vision stages measured b: the raw poses lie within a few µm of the truth
     for step in run.steps(["/pose/raw", "/truth"]):

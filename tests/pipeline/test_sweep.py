@@ -73,7 +73,7 @@ def test_the_distributions_draw_what_they_say():
     ("servo.k_pp=choice()", "at least one value"),
     ("objects.b.axis=cone(0)", "0 < half_angle_deg <= 180"),
     ("objects.b.axis=cone(a)", "not numbers, strings or [arrays]"),
-])  # fmt: skip
+])
 def test_a_bad_vary_says_what_is_wrong(text, message):
     with pytest.raises(ValueError, match=re.escape(message)):
         parse_vary(text)
@@ -145,7 +145,7 @@ def test_one_sample_alone_is_its_row_and_the_servo_command_on_its_values_agrees(
     text = text.replace(old_b, f"end_center_um = [{', '.join(start)}]\naxis = [{', '.join(axis)}]")
     (tmp_path / "edited.toml").write_text(text.replace("seed = 12\n", f"seed = {row['seed']}\n", 1))
     code, out, err = run_cli("servo", "--scenario", tmp_path / "edited.toml", "--geometry-only", "--mode", "detach",
-                             "--out", tmp_path / "servo.mcap", "--quiet")  # fmt: skip
+                             "--out", tmp_path / "servo.mcap", "--quiet")
     assert code == 0, err
     assert f"{float(row['final_position_error_um']):.3f} µm" in out
     assert f"contact events      {row['contact_events']} ({row['contact_steps']} steps in contact" in out
@@ -170,7 +170,7 @@ def test_runs_that_raise_fill_their_rows(ray_cluster, run_cli, short, tmp_path):
 @pytest.mark.slow
 def test_ctrl_c_keeps_the_finished_runs_and_a_rerun_does_the_rest(ray_cluster, run_cli, short, tmp_path):
     argv = [sys.executable, "-m", "pipeline", "sweep", str(short), "--samples", "15", "--modes", "detach,avoid",
-            "--out", str(tmp_path / "s"), "--vary", VARY[0]]  # fmt: skip
+            "--out", str(tmp_path / "s"), "--vary", VARY[0]]
     env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
     proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     seen = b""

@@ -112,7 +112,7 @@ def run_recorded(stage, zp, zd, **params):
         b = ObjectPose(zp[k], zd[k], 985.0, "ok", R.ravel())
         position = StageState(stage[k], (0.0, 0.0, 0.0))
         messages = {"/pose/raw": PosesMessage(k * 20_000_000, k, {"a": a, "b": b}),
-                    "/stage": StageMessage(k * 20_000_000, k, "recorded", position, position)}  # fmt: skip
+                    "/stage": StageMessage(k * 20_000_000, k, "recorded", position, position)}
         filtered.append(track(Step(k, k * 20_000_000, messages)).objects["b"])
     return filtered, [m.objects["b"] for m in track.smoothed()]
 
@@ -183,7 +183,7 @@ def test_a_commanded_move_is_followed_with_no_lag_in_the_prediction():
     driven = track_run(truth, z, accepted, driven="command", blind=blind)
     images = track_run(truth, z, accepted, driven="none", blind=blind)
     pred_err = {name: max(np.linalg.norm(np.subtract(est[k].end_center_um, truth[k][0])) for k in blind)
-                for name, est in (("driven", driven), ("images", images))}  # fmt: skip
+                for name, est in (("driven", driven), ("images", images))}
     # the prediction follows the commanded reversal: within 5 sigma of the noise of one measurement
     assert pred_err["driven"] < 5 * SIGMA_UM
     # from images alone the reversal (6 mm/s of change through a 20 ms lag) is tens of µm off
@@ -230,7 +230,7 @@ def test_the_imm_on_the_three_kinds_of_motion(kind, filtered_max, smoothed_max):
         for k, ((p, d), sm) in enumerate(zip(truth, smooth(trk))):
             raw_d = z[k][1] / np.linalg.norm(z[k][1])
             for name, (pe, de) in (("raw", (z[k][0], raw_d)), ("filtered", (est[k].end_center_um, est[k].axis)),
-                                    ("smoothed", (sm.end_center_um, sm.axis))):  # fmt: skip
+                                    ("smoothed", (sm.end_center_um, sm.axis))):
                 sq[name] += np.sum((pe - p) ** 2)
                 sq[name + "_axis"] += np.sum((de - d) ** 2)
             signed.append((est[k].end_center_um - p) @ direction)

@@ -26,7 +26,7 @@ def test_render_command_writes_the_design_folder(scenario_path, tmp_path, capsys
     assert "wrote" in capsys.readouterr().out
     assert {p.name for p in out.iterdir()} == {
         "cam_i", "cam_j", "calibration.json", "frames.csv", "meta.json", "truth.csv", "truth_views.csv",
-    }  # fmt: skip
+    }
     with open(out / "frames.csv", newline="") as f:
         rows = list(csv.reader(f))
     assert rows[0] == ["t_ns", "cam_i", "cam_j", "stage_x_um", "stage_y_um", "stage_z_um"]

@@ -59,7 +59,7 @@ def test_gripper_and_platform_hide_parts_and_render_dark():
         cal, a, b, Optics(sigma0_px=0.0, defocus_px_per_um=0.0, vignetting=1.0),
         Sensor(bit_depth=16, full_well_e=np.inf, read_noise_e=0.0, black_level=0.0),
         Gripper(grip_um=150.0, finger_diameter_um=200.0, closing_azimuth_deg=45.0), Platform(),
-    )  # fmt: skip
+    )
     pair = render_pair(scene, 0)
     assert pair.views["i"]["a"].blocked_by == ()  # a ends where the platform begins: nothing of it is hidden
     # the fingers close at 45 degrees: both cameras see them overlap b's limbs

@@ -34,7 +34,7 @@ def _node(script, *args, timeout):
     node = shutil.which("node")
     assert node, "node is not installed (setup.sh installs Debian's nodejs)"
     done = subprocess.run([node, str(HERE / script), *map(str, args)], capture_output=True, text=True, timeout=timeout,
-                          env={**os.environ, "TZ": "UTC"})  # fmt: skip
+                          env={**os.environ, "TZ": "UTC"})
     assert done.returncode == 0, f"{script} failed:\n{done.stderr[-3000:]}"
     return json.loads(done.stdout)
 

@@ -76,7 +76,7 @@ def set_at(doc, dotted: str, value=None, delete: bool = False):
 
 
 IMAGE_DAMAGE = ["zero bytes", "truncated", "bit flips", "random bytes", "wrong size", "16-bit", "colour", "float32 TIFF", "int32 TIFF",
-                "2 pages", "1x1", "JPEG named .png", "directory"]  # fmt: skip
+                "2 pages", "1x1", "JPEG named .png", "directory"]
 # decoded and used: OpenCV converts these to grey 8/16-bit of the right size (of a multi-page TIFF, its first page)
 USABLE = {"16-bit", "colour", "JPEG named .png", "2 pages"}
 

@@ -56,12 +56,12 @@ read_noise_e = 8.0
 black_level = 0.02
 """
 MOVES = [(-400, 0, 0), (400, 0, 0), (0, 0, 0), (0, -400, 0), (0, 400, 0), (0, 0, 0), (0, 0, -250), (0, 0, 250),
-         (-300, 300, 200), (300, -300, -200), (300, 300, 150), (-300, -300, -150), (0, 0, 0)]  # fmt: skip
+         (-300, 300, 200), (300, -300, -200), (300, 300, 150), (-300, -300, -150), (0, 0, 0)]
 
 
 def recording(tmp_path, moves=MOVES, jitter_um=0.0):
     waypoints = "\n".join(f"[[trajectory.waypoints]]\nt_s = {0.2 * (k + 1):.1f}\nend_center_um = [{x}.0, {y}.0, {150 + z}.0]\n"
-                          for k, (x, y, z) in enumerate(moves))  # fmt: skip
+                          for k, (x, y, z) in enumerate(moves))
     path = tmp_path / "cal.toml"
     path.write_text(SCENARIO.replace("{waypoints}", waypoints).replace("{jitter}", repr(float(jitter_um))))
     return write_recording(load_scenario(path), tmp_path / "calrec", progress=False)
@@ -142,7 +142,7 @@ def test_tiff_stacks_with_a_stage_csv(run_cli, tmp_path, key):
     from synth_images import render_pair
 
     waypoints = "\n".join(f"[[trajectory.waypoints]]\nt_s = {0.2 * (k + 1):.1f}\nend_center_um = [{x}.0, {y}.0, {150 + z}.0]\n"
-                          for k, (x, y, z) in enumerate(MOVES))  # fmt: skip
+                          for k, (x, y, z) in enumerate(MOVES))
     (tmp_path / "cal.toml").write_text(SCENARIO.replace("{waypoints}", waypoints).replace("{jitter}", "0.0"))
     sc = load_scenario(tmp_path / "cal.toml")
     stacks = {"i": [], "j": []}
@@ -160,7 +160,7 @@ def test_tiff_stacks_with_a_stage_csv(run_cli, tmp_path, key):
     with open(tmp_path / "stage.csv", "w", newline="") as f:
         csv.writer(f).writerows([[key, "stage_x_um", "stage_y_um", "stage_z_um"], *stage_rows, ["oops", 1, 2]])
     code, out, err = run_cli("calibrate", data, "--cam-i", "i.tif", "--cam-j", "j.tif", "--fps", "5", "--stage-csv", tmp_path / "stage.csv",
-                             "--out", tmp_path / "fit.json")  # fmt: skip
+                             "--out", tmp_path / "fit.json")
     assert code == 0, err
     assert f"{tmp_path / 'stage.csv'}: skipped row {len(stage_rows) + 2}" in out
     fit, truth = load_calibration(tmp_path / "fit.json"), sc.calibration

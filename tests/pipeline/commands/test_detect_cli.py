@@ -32,7 +32,7 @@ def test_flags_alone_describe_a_pair(run_cli_process):
     out = run_cli_process(
         "detect", "--a-center", "0", "0", "0", "--a-axis", "0", "0", "-1", "--a-diameter", "4000",
         "--b-center", "0", "0", "300", "--b-axis", "0", "0", "1", "--b-diameter", "5000",
-    )  # fmt: skip
+    )
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
     # coaxial facing disks 300 µm apart
@@ -45,7 +45,11 @@ def test_flags_alone_describe_a_pair(run_cli_process):
     [
         ("{not json", "expected JSON"),
         ('{"a": {}}', "expected key 'b'"),
-        ('{"a": {"end_center_um": [0,0,0], "axis": [0,0,0], "diameter_um": 4}, "b": {"end_center_um": [0,0,1], "axis": [0,0,1], "diameter_um": 4}}', "axis"),
+        (
+            '{"a": {"end_center_um": [0,0,0], "axis": [0,0,0], "diameter_um": 4}, '
+            '"b": {"end_center_um": [0,0,1], "axis": [0,0,1], "diameter_um": 4}}',
+            "axis",
+        ),
     ],
 )
 def test_bad_input_is_one_line_on_stderr_and_exit_2(run_cli_process, tmp_path, content, message):

@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 from .fuzzing import bit_flipped, outcome, random_bytes, set_at, truncated
 
 PAIR = {"a": {"end_center_um": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, -1.0], "diameter_um": 4000.0},
-        "b": {"end_center_um": [3000.0, 0.0, 500.0], "axis": [0.0, 0.0, 1.0], "diameter_um": 5000.0}}  # fmt: skip
+        "b": {"end_center_um": [3000.0, 0.0, 500.0], "axis": [0.0, 0.0, 1.0], "diameter_um": 5000.0}}
 FUZZ = settings(max_examples=200, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=6),
-                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner, max_size=3), max_leaves=8)  # fmt: skip
+                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner, max_size=3), max_leaves=8)
 WHERE = ["a", "b", "a.end_center_um", "b.axis", "a.diameter_um", "b.end_center_um.1", "a.axis.2", "b.diameter_um", "."]
 
 
@@ -33,7 +33,7 @@ def detect(run_cli, doc_bytes: bytes, kind: str, *flags) -> int:
 @pytest.mark.slow
 @FUZZ
 @given(where=st.sampled_from(WHERE), value=JSON | st.sampled_from([0, -1.0, 1e-300, 1e300, 2**80, float("nan"), [1, 2], [0, 0, 0]]),
-       delete=st.booleans())  # fmt: skip
+       delete=st.booleans())
 def test_any_pair_json(run_cli, where, value, delete):
     doc = set_at(json.loads(json.dumps(PAIR)), where, value, delete)
     detect(run_cli, json.dumps(doc).encode(), "pair values")
@@ -46,7 +46,7 @@ def test_any_pair_bytes(run_cli, seed, how):
     rng = np.random.default_rng(seed)
     data = json.dumps(PAIR).encode()
     data = {"truncate": lambda: truncated(data, rng), "flip": lambda: bit_flipped(data, rng), "random bytes": lambda: random_bytes(rng),
-            "not utf-8": lambda: data.replace(b'"a"', b'"\xe9"'), "nested": lambda: b"[" * 100_000, "zero bytes": lambda: b""}[how]()  # fmt: skip
+            "not utf-8": lambda: data.replace(b'"a"', b'"\xe9"'), "nested": lambda: b"[" * 100_000, "zero bytes": lambda: b""}[how]()
     detect(run_cli, data, f"pair bytes: {how}")
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from mcap.data_stream import ReadDataStream
 from mcap.reader import make_reader
-from mcap.records import Channel, Chunk, Message
+from mcap.records import Chunk, Message
 from mcap.stream_reader import breakup_chunk
 from mcap.writer import Writer
 
@@ -141,7 +141,7 @@ def foreign_log(path: Path, variant: str) -> int:
         other = {"unknown schema": ("acme.Thing", "jsonschema", "json"), "ros2 schema": ("sensor_msgs/msg/Image", "ros2msg", "cdr"),
                  "protobuf schema": ("acme.Proto", "protobuf", "protobuf"), "no schema": None,
                  "our topic, other schema": ("acme.Collision", "jsonschema", "json"),
-                 "our schema, other encoding": ("microservo.CollisionMessage", "jsonschema", "cbor")}[variant]  # fmt: skip
+                 "our schema, other encoding": ("microservo.CollisionMessage", "jsonschema", "cbor")}[variant]
         topic = "/collision" if variant.startswith("our") else "/acme/thing"
         sid = 0 if other is None else w.register_schema(other[0], other[1], b"{}")
         c_other = w.register_channel(topic, "json" if other is None else other[2], sid)
@@ -154,7 +154,7 @@ def foreign_log(path: Path, variant: str) -> int:
 
 
 @pytest.mark.parametrize("variant", ["unknown schema", "ros2 schema", "protobuf schema", "no schema", "our topic, other schema",
-                                     "our schema, other encoding"])  # fmt: skip
+                                     "our schema, other encoding"])
 def test_unknown_schemas_are_skipped_and_the_rest_kept(run_cli, tmp_path, variant):
     log = tmp_path / "foreign.mcap"
     written = foreign_log(log, variant)

@@ -26,7 +26,7 @@ SAMPLE = ROOT / "data" / "sample-recording"
 FRAMES = 6  # enough for the filter; each process run stays near a second
 FUZZ = settings(max_examples=25, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3), max_leaves=6)  # fmt: skip
+                    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3), max_leaves=6)
 
 
 @pytest.fixture(scope="session")
@@ -175,7 +175,7 @@ def test_any_meta_json_keeps_every_frame(run_cli, pristine, damage):
 # -- calibration.json --------------------------------------------------------------------------------------------------
 
 CAL_PATHS = ["units", "cameras", "cameras.i", "cameras.j.jacobian_px_per_um", "cameras.i.origin_px", "cameras.j.image_size_px",
-             "cameras.i.jacobian_px_per_um.0", "cameras.j.origin_px.1", "cameras.i.image_size_px.0"]  # fmt: skip
+             "cameras.i.jacobian_px_per_um.0", "cameras.j.origin_px.1", "cameras.i.image_size_px.0"]
 NUMBERS = st.sampled_from([0, -1, 1e-300, 1e300, float("nan"), float("inf"), 2**70, True, 640.5, "640"])
 
 
@@ -200,7 +200,7 @@ def test_any_calibration_json_bytes(run_cli, pristine, seed, how):
         path = copy.rec / "calibration.json"
         data = path.read_bytes()
         data = {"truncate": lambda: truncated(data, rng), "flip": lambda: bit_flipped(data, rng), "random bytes": lambda: random_bytes(rng),
-                "zero bytes": lambda: b"", "not utf-8": lambda: b"\xff\xfe" + data, "nested": lambda: b"[" * 100_000}[how]()  # fmt: skip
+                "zero bytes": lambda: b"", "not utf-8": lambda: b"\xff\xfe" + data, "nested": lambda: b"[" * 100_000}[how]()
         path.write_bytes(data)
         code, logged = process(run_cli, copy, f"calibration.json bytes: {how}", "calibration.json", "wrong_size", "no frame gave a pose")
         if code == 0:
@@ -212,7 +212,7 @@ def test_any_calibration_json_bytes(run_cli, pristine, seed, how):
 @pytest.mark.slow
 @FUZZ
 @given(damage=st.lists(st.tuples(st.integers(0, FRAMES - 1), st.sampled_from("ij"), st.sampled_from(IMAGE_DAMAGE)), min_size=1, max_size=4),
-       seed=st.integers(0, 2**32 - 1))  # fmt: skip
+       seed=st.integers(0, 2**32 - 1))
 def test_damaged_images_lose_only_their_frame(run_cli, pristine, damage, seed):
     rng = np.random.default_rng(seed)
     with Copy(pristine) as copy:
@@ -297,7 +297,7 @@ def test_batch_over_damaged_recordings_keeps_every_usable_one(ray_cluster, run_c
 
 
 CALIBRATE_DAMAGE = ["stage cell text", "stage row short", "t_ns text", "image zero bytes", "image wrong size", "image bit flips",
-                    "calibration.json bytes", "frames.csv bit flips", "stage csv junk"]  # fmt: skip
+                    "calibration.json bytes", "frames.csv bit flips", "stage csv junk"]
 
 
 @pytest.fixture(scope="module")
@@ -326,7 +326,7 @@ def test_calibrate_on_a_damaged_calibration_recording(run_cli, calibration_recor
                 rows[k][0] = "later"
             elif how.startswith("image"):
                 damage_image(copy.rec / rows[k][1], {"image zero bytes": "zero bytes", "image wrong size": "wrong size",
-                                                     "image bit flips": "bit flips"}[how], rng)  # fmt: skip
+                                                     "image bit flips": "bit flips"}[how], rng)
         write_rows(copy.rec / "frames.csv", rows)
         if how == "calibration.json bytes":
             (copy.rec / "calibration.json").write_bytes(random_bytes(rng))

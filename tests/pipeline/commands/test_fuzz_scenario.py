@@ -26,7 +26,7 @@ SMALL = st.one_of(
     st.text(max_size=6),
 )
 VALUE = st.recursive(SMALL, lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.sampled_from(["a", "b", "t_s", "x"]), inner, max_size=2),
-                     max_leaves=5)  # fmt: skip
+                     max_leaves=5)
 
 
 def toml_value(v) -> str:
@@ -101,7 +101,7 @@ def servo_and_render(run_cli, path: Path, kind: str, commands=("servo", "render"
     """``servo --geometry-only`` (0.1 s) and ``render`` of the scenario ``path``, through the oracle."""
     tmp = path.parent
     argv = {"servo": ("servo", "--scenario", path, "--geometry-only", "--duration", "0.1", "--out", tmp / "run.mcap"),
-            "render": ("render", path, "--out", tmp / "rec")}  # fmt: skip
+            "render": ("render", path, "--out", tmp / "rec")}
     for command in commands:
         outcome(command, kind, run_cli(*argv[command], "--quiet"), path.name)
 
@@ -118,14 +118,14 @@ def test_any_scenario_values(run_cli, data, command):
 @pytest.mark.slow
 @settings(max_examples=30, derandomize=True, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(seed=st.integers(0, 2**32 - 1), how=st.sampled_from(["truncate", "flip", "random bytes", "not utf-8", "nested", "zero bytes"]),
-       command=st.sampled_from(["servo", "render"]))  # fmt: skip
+       command=st.sampled_from(["servo", "render"]))
 def test_any_scenario_bytes(run_cli, seed, how, command):
     rng = np.random.default_rng(seed)
     # render: the small sample (a flip in a comment leaves paper-sim's 3000 full-size frames to render)
     data = (SCENARIOS / {"servo": "paper-sim.toml", "render": "sample.toml"}[command]).read_bytes()
     data = {"truncate": lambda: truncated(data, rng), "flip": lambda: bit_flipped(data, rng, flips=3), "random bytes": lambda: random_bytes(rng),
             "not utf-8": lambda: data.replace(b"[scenario]", b"[sc\xe9nario]"), "nested": lambda: b"x = " + b"[" * 100_000,
-            "zero bytes": lambda: b""}[how]()  # fmt: skip
+            "zero bytes": lambda: b""}[how]()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "mutated.toml"
         path.write_bytes(data)

@@ -44,7 +44,7 @@ def damage_file(path: Path, how: str, rng) -> None:
     data = path.read_bytes()
     path.write_bytes({"zero bytes": lambda: b"", "truncated": lambda: truncated(data, rng), "random bytes": lambda: random_bytes(rng, 5000),
                       "bit flips": lambda: bit_flipped(data, rng, flips=int(rng.integers(1, 30))),
-                      "header flips": lambda: bit_flipped(data, rng, flips=3, end=min(len(data), 512))}[how]())  # fmt: skip
+                      "header flips": lambda: bit_flipped(data, rng, flips=3, end=min(len(data), 512))}[how]())
 
 
 def process(run_cli, rendered, source, options, tmp, kind, *names):
@@ -76,7 +76,7 @@ def test_a_damaged_file_of_a_folder_loses_only_its_frame(run_cli, rendered, layo
 @pytest.mark.parametrize("how", FILE_DAMAGE)
 def test_a_damaged_stack_video_or_bag(run_cli, rendered, layouts, kind, how):
     rng = np.random.default_rng(sum(map(ord, kind + how)))
-    for n in range(4):
+    for _ in range(4):
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
             source, options = damaged_copy(layouts, kind, tmp)

@@ -41,7 +41,7 @@ def test_frames_that_cannot_be_imported_are_listed_and_given_diameters_kept(run_
     t = stamps(rendered)
     encodings = ["mono8"] * 3 + ["yuv422"] + ["mono8"] * 4
     streams = {"/l": (Image.__msgtype__, [(s, ros_image(img, s, enc)) for s, img, enc in zip(t, rendered.images["i"], encodings)]),
-               "/r": (Image.__msgtype__, [(s, ros_image(img, s)) for s, img in zip(t[:7], rendered.images["j"])])}  # fmt: skip
+               "/r": (Image.__msgtype__, [(s, ros_image(img, s)) for s, img in zip(t[:7], rendered.images["j"])])}
     bag = write_bag(tmp_path / "bag", StoragePlugin.SQLITE3, streams)
     code, out, err = run_cli("import", bag, "--topic-i", "/l", "--topic-j", "/r", "--diameter-a", "985", "--out", tmp_path / "rec", "--quiet")
     assert code == 0, err

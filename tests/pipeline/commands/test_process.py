@@ -55,7 +55,7 @@ def test_the_sample_gives_every_stage_and_smoothed_poses_near_the_truth(run_cli,
     assert "12 frames" in out and "/pose/raw a: ok 12" in out and "/pose/raw b: ok 12" in out
     run = open_run(tmp_path / "run.mcap")
     for topic in ("/cam_i/image", "/cam_j/image", "/cam_i/features", "/cam_j/features", "/cam_i/annotations", "/cam_j/annotations",
-                  "/pose/raw", "/pose/filtered", "/truth", "/collision", "/scene"):  # fmt: skip
+                  "/pose/raw", "/pose/filtered", "/truth", "/collision", "/scene"):
         assert run.topics[topic].count == 12, topic
     config = run.config
     assert config["extract"]["calibration"] == json.loads((SAMPLE / "calibration.json").read_text())
@@ -197,7 +197,7 @@ def test_mutual_blocking_in_a_recording_is_marked_and_within_three_times_the_tar
         t_ns, name = int(r["t_ns"]), r["object"]
         other = "b" if name == "a" else "a"
         blocked = any(other in views[(t_ns, cam, name)]["blocked_by"].split("|") + views[(t_ns, cam, name)]["end_blocked_by"].split("|")
-                      for cam in ("i", "j"))  # fmt: skip
+                      for cam in ("i", "j"))
         if not blocked:  # (within a few px of the other part's silhouette a part is marked too: scan lines are left out)
             assert r["status"] in ("ok", "partly_blocked") and error_um(r, truth[(t_ns, name)], "raw_") < POSITION_TOL_UM
             continue

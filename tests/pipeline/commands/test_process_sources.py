@@ -24,7 +24,7 @@ DIAMETER_TOL_UM = 0.1  # issue 9's diameter target (RMS) for measured diameters
 def test_every_layout_gives_the_exact_poses_with_measured_diameters(run_cli, tmp_path, rendered, kind):
     source, options, t0 = write_layout(kind, tmp_path / "data", rendered)
     code, out, err = run_cli("process", source, *options, "--calibration", rendered.calibration, "--out", tmp_path / "run.mcap",
-                             "--csv", tmp_path / "poses.csv", "--quiet")  # fmt: skip
+                             "--csv", tmp_path / "poses.csv", "--quiet")
     assert code == 0, err
     assert "/pose/raw a: ok 8" in out and "/pose/raw b: ok 8" in out
     rows = list(csv.DictReader(open(tmp_path / "poses.csv")))
@@ -50,9 +50,9 @@ def test_every_layout_gives_the_exact_poses_with_measured_diameters(run_cli, tmp
 def test_given_diameters_are_used_and_a_12_bit_stack_reports_its_depth(run_cli, tmp_path, rendered):
     source, options, _ = write_layout("tiff-stacks-12-bit", tmp_path / "data", rendered)
     tifffile.imwrite(source / "cam_j.tif", np.stack(rendered.images["j"]).astype(np.uint16) * 16, ome=True,
-                     metadata={"axes": "TYX", "SignificantBits": 12, "TimeIncrement": 0.05, "TimeIncrementUnit": "s"})  # fmt: skip
+                     metadata={"axes": "TYX", "SignificantBits": 12, "TimeIncrement": 0.05, "TimeIncrementUnit": "s"})
     code, out, _ = run_cli("process", source, *options, "--calibration", rendered.calibration, "--diameter-a", "985", "--diameter-b", "985",
-                           "--out", tmp_path / "run.mcap", "--quiet")  # fmt: skip
+                           "--out", tmp_path / "run.mcap", "--quiet")
     assert code == 0
     assert "diameter a: 985.000 µm (--diameter-a)" in out and "camera j: cam_j.tif (TIFF, 8 pages), 12-bit" in out
     assert open_run(tmp_path / "run.mcap").config["source"]["cameras"]["j"]["bit_depth"] == 12
@@ -77,7 +77,7 @@ def test_bad_frames_are_statuses_and_the_run_goes_on(run_cli, tmp_path, rendered
     cv2.imwrite(str(root / "left" / "img_3.png"), rendered.images["i"][2][:-16])  # frames of changing size
     (root / "right" / "img_6.png").write_bytes(b"\x89PNG\r\n\x1a\ntruncated")
     code, out, err = run_cli("process", root, "--cam-i", "left", "--cam-j", "right", "--fps", "20", "--calibration", rendered.calibration,
-                             "--out", tmp_path / "run.mcap", "--quiet")  # fmt: skip
+                             "--out", tmp_path / "run.mcap", "--quiet")
     assert code == 0, err
     assert "frames with a problem: 2" in out and "frame 2: wrong_size:" in out and "640x496 px, calibration says 640x512" in out
     assert "frame 5: corrupt_frame:" in out and "/pose/raw a: ok 6, wrong_size 1, corrupt_frame 1" in out
@@ -93,7 +93,7 @@ def test_unpaired_frames_are_counted_and_reported(run_cli, tmp_path, rendered):
     (root / "j.avi").write_bytes(full[: len(full) // 2])  # a truncated video
     for cams in (["i.tif", "j.tif"], ["i.avi", "j.avi"]):
         code, out, err = run_cli("process", root, "--cam-i", cams[0], "--cam-j", cams[1], "--fps", "20", "--calibration", rendered.calibration,
-                                 "--out", tmp_path / "run.mcap", "--force", "--quiet")  # fmt: skip
+                                 "--out", tmp_path / "run.mcap", "--force", "--quiet")
         assert code == 0, err
         assert ": unpaired: " in out and "has no frame of the other camera" in out
     assert "the video ends after" in out
@@ -107,7 +107,7 @@ def test_unpaired_frames_are_counted_and_reported(run_cli, tmp_path, rendered):
     ("wrong-topic", "--topic-i /camera/left: no such topic; it holds:"),
     ("unknown-encoding", "no usable frame of 8: 8 corrupt_frame (first: /left message 0: unknown image encoding 'yuv422'"),
     ("unnamed-bayer", "no usable frame of 8: 8 corrupt_frame (first: /left message 0: encoding 'bayer_8': Bayer pattern not named"),
-])  # fmt: skip
+])
 def test_nothing_usable_is_one_line_and_exit_2(run_cli_process, tmp_path, rendered, damage, message):
     from rosbags.rosbag2 import StoragePlugin
 
@@ -129,9 +129,17 @@ def test_nothing_usable_is_one_line_and_exit_2(run_cli_process, tmp_path, render
         encoding = {"wrong-topic": "mono8", "unknown-encoding": "yuv422", "unnamed-bayer": "bayer_8"}[damage]
         t = stamps(rendered)
         streams = {"/left": (Image.__msgtype__, [(s, ros_image(img, s, encoding)) for s, img in zip(t, rendered.images["i"])]),
-                   "/right": (Image.__msgtype__, [(s, ros_image(img, s)) for s, img in zip(t, rendered.images["j"])])}  # fmt: skip
+                   "/right": (Image.__msgtype__, [(s, ros_image(img, s)) for s, img in zip(t, rendered.images["j"])])}
         bag = write_bag(tmp_path / "bag", StoragePlugin.SQLITE3, streams)
-        args = [bag, "--topic-i", "/camera/left" if damage == "wrong-topic" else "/left", "--topic-j", "/right", "--calibration", rendered.calibration]
+        args = [
+            bag,
+            "--topic-i",
+            "/camera/left" if damage == "wrong-topic" else "/left",
+            "--topic-j",
+            "/right",
+            "--calibration",
+            rendered.calibration,
+        ]
     result = run_cli_process("process", *args, "--out", tmp_path / "run.mcap", "--quiet")
     assert result.returncode == 2, result.stderr
     assert "Traceback" not in result.stderr

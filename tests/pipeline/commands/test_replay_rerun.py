@@ -96,7 +96,7 @@ def test_a_rendered_servo_log_reruns_exactly_from_every_stage(run_cli, rendered_
     ("track", "track.start_velocity_std_um_s=10", "/pose/filtered"),  # a tighter start: the first frames differ
     ("collision", "collision.inflate_diameter_a_um=400", "/collision"),  # every clearance 200 um less
     ("control", "control.k_pp=[0.6, 0.6, 0.6, 0.6, 0.6]", "/control"),  # twice the gain: every command
-])  # fmt: skip
+])
 def test_a_changed_parameter_of_a_rendered_log_shows_in_its_stage(run_cli, rendered_log, stage, setting, topic):
     code, text, _ = rerun(run_cli, rendered_log, stage, "--set", setting)
     assert code == 1 and f"stage {stage} ({topic}): " in text

@@ -16,7 +16,7 @@ def test_geometry_only_run_prints_the_summary(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "pipeline", "servo", "--geometry-only", "--duration", "2", "--quiet", "--out", str(out)],
         capture_output=True, text=True, cwd=ROOT,
-    )  # fmt: skip
+    )
     assert p.returncode == 0, p.stderr
     for word in ("final error", "contact events", "max penetration", "wall time", "real time"):
         assert word in p.stdout
@@ -31,7 +31,7 @@ def test_ctrl_c_stops_the_stage_and_closes_the_log(tmp_path):
     proc = subprocess.Popen(
         [sys.executable, "-m", "pipeline", "servo", "--geometry-only", "--duration", "86400", "--quiet", "--out", str(out)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
-    )  # fmt: skip
+    )
     # wait until the run is under way (the log has grown past its header and metadata)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not out.exists() or out.stat().st_size < 200_000):
@@ -49,6 +49,6 @@ def test_existing_out_is_refused_without_force(tmp_path):
     out = tmp_path / "mine.mcap"
     out.write_bytes(b"keep me")
     p = subprocess.run([sys.executable, "-m", "pipeline", "servo", "--geometry-only", "--duration", "0.1", "--out", str(out)],
-                       capture_output=True, text=True, cwd=ROOT)  # fmt: skip
+                       capture_output=True, text=True, cwd=ROOT)
     assert p.returncode == 2 and "--force" in p.stderr
     assert out.read_bytes() == b"keep me"

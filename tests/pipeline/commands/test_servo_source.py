@@ -28,7 +28,7 @@ def test_the_servo_loop_measures_a_video_instead_of_renders(run_cli, tmp_path, k
         write_video(tmp_path / "video" / f"{cam}.avi", [p.image(cam) for p in pairs])
     scenario = tmp_path / "servo.toml"
     scenario.write_text(text + '\n[servo]\ndesired_end_center_um = [0.0, 0.0, 200.0]\ndesired_axis = [0.04, -0.03, 1.0]\nimage_every = 1\n\n'
-                        + SOURCE_TABLES[kind])  # fmt: skip
+                        + SOURCE_TABLES[kind])
     code, out, err = run_cli("servo", "--scenario", scenario, "--out", tmp_path / "run.mcap", "--quiet")
     assert code == 0, err
     assert "frame source" in out and "camera i:" in out

@@ -28,7 +28,7 @@ def sensor(noise_dn: float) -> Sensor:
 
 
 def scene(*, a_end=(0.0, 0.0, -600.0), a_axis=(0.0, 0.0, -1.0), b_end=(0.0, 0.0, 400.0), b_axis=(0.0, 0.0, 1.0),
-          blur_px=1.5, noise_dn=2.5, calibration=RIG, gripper=True, platform=True, dust=None) -> Scene:  # fmt: skip
+          blur_px=1.5, noise_dn=2.5, calibration=RIG, gripper=True, platform=True, dust=None) -> Scene:
     """Parts a (on the platform) and b (in the gripper), both 985 um, in focus with blur ``blur_px``."""
     a = Part(a_end, a_axis, DIAMETER_UM, 2700.0)
     b = Part(b_end, b_axis, DIAMETER_UM, 8000.0)

@@ -20,7 +20,7 @@ def scan(img, rows, centers, sign, radius=6.0, window=6, skip=None, noise=(0.0, 
     out = [np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)]
     skip = np.zeros(n, dtype=bool) if skip is None else skip
     K.scan_edges(img, np.asarray(rows, np.int64), np.asarray(centers, float), skip, sign, radius, window, LEVELS, 0.25, 0.8, *noise,
-                 *out)  # fmt: skip
+                 *out)
     return out  # pos, contrast, blur, flag
 
 
@@ -83,7 +83,7 @@ def test_lines_with_another_edge_low_contrast_or_outside_are_flagged():
     img[2, :] = 200.0  # row 2: no edge at all
     img[3, 43] = 90.0  # row 3: a dust speck right next to the edge, in the window
     pos, con, _, flag = scan(img, [0, 1, 2, 3, 4, 5], [39.0] * 5 + [75.0], 1, radius=4.0, window=5,
-                             skip=np.array([False, False, False, False, True, False]))  # fmt: skip
+                             skip=np.array([False, False, False, False, True, False]))
     assert flag[0] == K.OK and pos[0] == pytest.approx(39.5, abs=1e-12) and con[0] == pytest.approx(180.0)
     assert flag[1] == K.NOT_FLAT
     assert flag[2] == K.LOW_CONTRAST

@@ -23,7 +23,7 @@ END_TOL = 0.1  # px: the end point's scatter is ~0.005 px, the renderer's cap ap
 def extract_stage(calibration=RIG):
     spec = stage("extract")
     config = effective_config({"extract": {"calibration": calibration_to_dict(calibration),
-                                           "diameter_a_um": DIAMETER_UM, "diameter_b_um": DIAMETER_UM}})  # fmt: skip
+                                           "diameter_a_um": DIAMETER_UM, "diameter_b_um": DIAMETER_UM}})
     return spec.factory(**stage_params(config, spec))
 
 
@@ -31,7 +31,7 @@ def vision_stages(calibration=RIG):
     """The extract stage and the stages it predicts from (reconstruct, track: the previous step's filtered poses)."""
     cal, known = calibration_to_dict(calibration), {"diameter_a_um": DIAMETER_UM, "diameter_b_um": DIAMETER_UM}
     return build_stages(effective_config({"extract": {"calibration": cal, **known}, "reconstruct": {"calibration": cal, **known}}),
-                        stop="track")  # fmt: skip
+                        stop="track")
 
 
 def step_of(pair, k):
@@ -52,7 +52,7 @@ def test_first_detection_then_tracking_match_the_truth_at_any_tilt(tilt_deg, azi
     ext = extract_stage()
     for k, dz in enumerate((0.0, -12.0)):  # frame 0 is a first detection, frame 1 tracks b moving by 12 um
         s = scene(a_axis=tilted(tilt_deg, azimuth_deg + 90, up=False), b_end=(100.0, -150.0, 400.0 + dz),
-                  b_axis=tilted(tilt_deg, azimuth_deg, up=True), blur_px=1.0 + 0.25 * k, noise_dn=2.5)  # fmt: skip
+                  b_axis=tilted(tilt_deg, azimuth_deg, up=True), blur_px=1.0 + 0.25 * k, noise_dn=2.5)
         pair = render(s, seed=k)
         fi, fj = ext(step_of(pair, k))
         for cam, features in (("i", fi), ("j", fj)):

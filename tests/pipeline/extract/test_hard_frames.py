@@ -31,7 +31,7 @@ def run(scenes):
 def test_mutual_blocking_is_measured_from_what_is_visible_and_marked():
     # b 1500 um behind a for camera i, its end 900 um below a's, sliding across a: they overlap in camera i only
     scenes = [scene(b_end=(x, 1500.0, -1500.0), b_axis=tilted(2.0, 60.0, up=True), a_axis=tilted(3.0, 200.0, up=False))
-              for x in np.arange(-1600.0, -100.0, 100.0)]  # fmt: skip
+              for x in np.arange(-1600.0, -100.0, 100.0)]
     overlapping = 0
     for s, pair, features in run(scenes):
         for name in ("a", "b"):

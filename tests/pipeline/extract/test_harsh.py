@@ -143,7 +143,7 @@ def test_a_stripe_reaching_a_limbs_levels_loses_that_limb_instead_of_biasing_it(
     """
     s = scene(b_end=(0.0, 1100.0, 400.0), blur_px=0.9)  # b 1100 um behind camera i's focal plane
     s = dataclasses.replace(s, optics=Optics(sigma0_px=0.9, defocus_px_per_um=0.0015, background=0.8, vignetting=0.9,
-                                             specular=Specular(0.6, 0.9, 2.5)))  # fmt: skip
+                                             specular=Specular(0.6, 0.9, 2.5)))
     pair = render(s)
     feats = _features(pair.image_i, RIG.i, _priors(pair))
     for name in ("a", "b"):

@@ -28,7 +28,7 @@ def main(out):
             for k in range(1_000_000):
                 b = ObjectPose((5000.0, 0.0, float(k)), (0.0, 0.0, 1.0), 5000.0, "ok")
                 log.write_step(Step(k, k * PERIOD_NS, {"/truth": PosesMessage(k * PERIOD_NS, k, {"a": a, "b": b}),
-                                                       "/cam_i/image": image(k), "/cam_j/image": image(k + 1)}))  # fmt: skip
+                                                       "/cam_i/image": image(k), "/cam_j/image": image(k + 1)}))
                 print(k, flush=True)
     except RunInterrupted as exc:
         sys.exit(128 + exc.signum)

@@ -23,7 +23,7 @@ T0_NS = 1_700_000_000_000_000_000  # an epoch-like start, beyond float precision
 PERIOD_NS = 20_000_000  # 50 Hz
 CONFIG = {"collision": {"inflate_diameter_a_um": 0.0}, "scenario": "test"}
 CALIBRATION = {"units": "um", "cameras": {"i": {"jacobian_px_per_um": [[0.5, 0.0, 0.01], [0.0, 0.0, -0.5]], "origin_px": [100, 80],
-                                                "image_size_px": [96, 64]}}}  # fmt: skip
+                                                "image_size_px": [96, 64]}}}
 
 
 def rig_image(shape, dtype, seed):
@@ -48,17 +48,30 @@ def full_step(k):
     contact = gap <= 0
     collision = CollisionMessage(t, k, "ok", 3, contact, gap, (2000.0, 0.0, -500.0) if contact else None, (1.0, 0.0, 0.0),
                                  (2000.0, 0.0, -500.0), (2000.0 + gap, 0.0, -500.0), "lateral", "lateral",
-                                 {n: (gap if n == "delta4" else None) for n in PARAM_NAMES})  # fmt: skip
+                                 {n: (gap if n == "delta4" else None) for n in PARAM_NAMES})
     state = BodyState(b.end_center_um, b.axis)
     control = ControlMessage(t, k, "detach" if contact else "attract", state, BodyState((6000.0, 0.0, -1000.0), (0.0, 0.0, 1.0)),
                              BodyState((gap - 1200.0, 0.0, 0.0), (0.0, 0.0, 0.0)), (120.0, 0.0, 0.0), (300.0 if contact else 0.0, 0.0, 0.0),
-                             (420.0 if contact else 120.0, 0.0, 0.0), contact)  # fmt: skip
-    stage = StageMessage(t, k, "ok", StageState((4500.0 + gap, 0.0, -1000.0), (120.0, 0.0, 0.0)), StageState((4500.0 + gap, 0.0, -1000.0), (118.0, 0.0, 0.0)))
-    return Step(k, t, {
-        "/cam_i/image": rig_image((64, 96), np.uint8, k), "/cam_j/image": rig_image((64, 96), np.uint16, 100 + k),
-        "/cam_i/features": feats, "/cam_j/features": feats, "/pose/raw": raw, "/pose/filtered": poses, "/truth": poses,
-        "/collision": collision, "/control": control, "/stage": stage,
-    })  # fmt: skip
+                             (420.0 if contact else 120.0, 0.0, 0.0), contact)
+    stage = StageMessage(
+        t, k, "ok", StageState((4500.0 + gap, 0.0, -1000.0), (120.0, 0.0, 0.0)), StageState((4500.0 + gap, 0.0, -1000.0), (118.0, 0.0, 0.0))
+    )
+    return Step(
+        k,
+        t,
+        {
+            "/cam_i/image": rig_image((64, 96), np.uint8, k),
+            "/cam_j/image": rig_image((64, 96), np.uint16, 100 + k),
+            "/cam_i/features": feats,
+            "/cam_j/features": feats,
+            "/pose/raw": raw,
+            "/pose/filtered": poses,
+            "/truth": poses,
+            "/collision": collision,
+            "/control": control,
+            "/stage": stage,
+        },
+    )
 
 
 @pytest.fixture
@@ -67,8 +80,9 @@ def write_log(tmp_path):
 
     def write(steps, name="run.mcap"):
         path = tmp_path / name
-        with RunWriter(path, config=CONFIG, calibration=CALIBRATION,
-                       attachments={"calibration.json": b'{"units": "um"}\n', "scenario.toml": b'name = "test"\n'}) as log:  # fmt: skip
+        with RunWriter(
+            path, config=CONFIG, calibration=CALIBRATION, attachments={"calibration.json": b'{"units": "um"}\n', "scenario.toml": b'name = "test"\n'}
+        ) as log:
             for step in steps:
                 log.write_step(step)
         return path

@@ -19,7 +19,7 @@ def test_bench_log_prints_both_tables(capsys, tmp_path):
     assert main(["bench", "log", "--steps", "1", "--repeat", "1", "--small-steps", "5", "--dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     for row in ("RunWriter, zstd level 1 (default)", "peer: raw write + flush per step", "peer: zstandard level 1, in memory",
-                "flush after every step", "no flush (1 MiB chunks)"):  # fmt: skip
+                "flush after every step", "no flush (1 MiB chunks)"):
         assert row in out
     assert "target >= 501 MB/s" in out
     assert list(tmp_path.iterdir()) == []  # the bench file is removed

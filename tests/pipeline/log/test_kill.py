@@ -125,7 +125,7 @@ def test_a_log_killed_at_any_moment_keeps_all_but_the_last_step(kind, tmp_path, 
         complete = len(steps) - (set(steps[-1]) != set(expected[len(steps) - 1]))
         assert complete >= done, f"{where}: {complete} complete steps in the log"
         for argv in (("replay", out), ("export", out, "--csv", tmp_path / "poses.csv"),
-                     ("report", out, "--out", tmp_path / f"report-{k}")):  # fmt: skip
+                     ("report", out, "--out", tmp_path / f"report-{k}")):
             code, _, err = run_cli(*argv)
             assert code == 0, f"{where}: microservo {argv[0]}: {err}"
         fixed = recover(out, tmp_path / f"fixed-{k}.mcap")

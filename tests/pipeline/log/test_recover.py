@@ -60,7 +60,7 @@ def test_a_damaged_chunk_is_skipped_and_named(full_log, tmp_path):
     images = [m.t_ns for m in run.messages(["/cam_i/image"])]
     assert images == [steps[k].t_ns for k in (0, 2, 3, 4)]  # all but the damaged step's images
     np.testing.assert_array_equal(next(iter(run.steps(["/cam_i/image"], start_ns=steps[2].t_ns))).messages["/cam_i/image"],
-                                  steps[2].messages["/cam_i/image"])  # fmt: skip
+                                  steps[2].messages["/cam_i/image"])
 
 
 def test_a_complete_log_is_copied_whole(full_log, tmp_path):

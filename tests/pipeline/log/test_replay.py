@@ -111,7 +111,7 @@ def test_rerun_of_an_unchanged_pipeline_has_an_empty_diff(run_cli, approach_log)
 def test_rerun_with_a_changed_parameter_names_the_stage_and_frames(run_cli, approach_log, tmp_path):
     new = tmp_path / "inflated.mcap"
     code, out, _ = run_cli("replay", approach_log, "--rerun-from", "collision", "--diff",
-                              "--set", "collision.inflate_diameter_a_um=400", "--out", new)  # fmt: skip
+                              "--set", "collision.inflate_diameter_a_um=400", "--out", new)
     assert code == 1
     # a's radius grows by 200 um: every clearance drops by 200 um, so every frame differs
     assert "stage collision (/collision): 10 frames differ: 0-9" in out
@@ -170,7 +170,8 @@ def test_export_poses_csv(run_cli, tmp_path, full_log):
     code, _, _ = run_cli("export", path, "--csv", out)
     assert code == 0
     rows = list(csv.reader(out.open()))
-    assert rows[0] == "t_ns,object,x_um,y_um,z_um,axis_x,axis_y,axis_z,diameter_um,raw_x_um,raw_y_um,raw_z_um,raw_axis_x,raw_axis_y,raw_axis_z,status".split(",")
+    header = "t_ns,object,x_um,y_um,z_um,axis_x,axis_y,axis_z,diameter_um,raw_x_um,raw_y_um,raw_z_um,raw_axis_x,raw_axis_y,raw_axis_z,status"
+    assert rows[0] == header.split(",")
     assert len(rows) == 1 + 2 * len(steps)
     by_key = {(int(r[0]), r[1]): r for r in rows[1:]}
     b1 = by_key[(steps[1].t_ns, "b")]  # frame 1: the raw reconstruction of b is missing (occluded)
@@ -229,15 +230,24 @@ def test_serve_starts_a_foxglove_server_with_playback_control(full_log):
     path, steps = full_log
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     # at 0.02 x real time the 20 ms steps come 1 s apart: time to subscribe before the log ends
-    child = subprocess.Popen([sys.executable, "-m", "pipeline", "replay", str(path), "--serve", "--port", "0", "--rate", "0.02"],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    child = subprocess.Popen(
+        [sys.executable, "-m", "pipeline", "replay", str(path), "--serve", "--port", "0", "--rate", "0.02"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     try:
         line = child.stdout.readline()
         port = int(line.split("ws://127.0.0.1:")[1].split()[0])
         with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
             key = base64.b64encode(os.urandom(16)).decode()
-            sock.sendall((f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
-                          f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n").encode())  # fmt: skip
+            sock.sendall(
+                (
+                    f"GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                    f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\nSec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+                ).encode()
+            )
             frames = _ws_frames(sock)
             info = json.loads(next(payload for op, payload in frames if op == 1))
             assert info["op"] == "serverInfo" and "playbackControl" in info["capabilities"]

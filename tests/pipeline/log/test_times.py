@@ -16,7 +16,7 @@ OLD_LOG = Path(__file__).with_name("data") / "old-geometry-only.mcap"  # see dat
 
 def _truth(k, t_ns):
     return PosesMessage(t_ns, k, {"a": ObjectPose((0.0, 0.0, 0.0), (0.0, 0.0, -1.0), 4000.0, "ok"),
-                                  "b": ObjectPose((0.0, 0.0, 100.0 + k), (0.0, 0.0, 1.0), 5000.0, "ok")})  # fmt: skip
+                                  "b": ObjectPose((0.0, 0.0, 100.0 + k), (0.0, 0.0, 1.0), 5000.0, "ok")})
 
 
 def test_log_times_start_at_the_wall_clock_and_messages_keep_their_t_ns(tmp_path):

@@ -37,7 +37,7 @@ def read_all(path):
         summary = reader.get_summary()
         protobuf = DecoderFactory()
         decoded = [(c.topic, m.log_time, m.data, protobuf.decoder_for(c.message_encoding, s)(m.data) if c.message_encoding == "protobuf" else None)
-                   for s, c, m in reader.iter_messages()]  # fmt: skip
+                   for s, c, m in reader.iter_messages()]
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         attachments = {a.name: (a.media_type, a.data) for a in reader.iter_attachments()}
     return summary, decoded, metadata, attachments
@@ -47,7 +47,7 @@ def test_every_topic_schema_and_encoding_as_design_says(full_log):
     path, steps = full_log
     summary, decoded, _, _ = read_all(path)
     found = {c.topic: (summary.schemas[c.schema_id].name, summary.schemas[c.schema_id].encoding, c.message_encoding)
-             for c in summary.channels.values()}  # fmt: skip
+             for c in summary.channels.values()}
     assert found == DESIGN_TABLE | TF
     counts = {c.topic: summary.statistics.channel_message_counts[c.id] for c in summary.channels.values()}
     assert counts == dict.fromkeys(DESIGN_TABLE, len(steps)) | {"/tf": 1}
@@ -97,7 +97,7 @@ def test_metadata_and_attachments(full_log):
     assert layout[0] == "application/json"
     assert {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"} <= set(json.loads(layout[1]))
     assert attachments == {"calibration.json": ("application/json", b'{"units": "um"}\n'),
-                           "scenario.toml": ("application/toml", b'name = "test"\n')}  # fmt: skip
+                           "scenario.toml": ("application/toml", b'name = "test"\n')}
 
 
 def test_images_and_small_messages_are_in_separate_chunks(full_log):
@@ -215,7 +215,7 @@ def test_overlays_are_logged_only_with_their_image(tmp_path, full_log):
     _, decoded, _, _ = read_all(path)
     times = {topic: [lt for t, lt, _, _ in decoded if t == topic] for topic in ("/cam_i/image", "/cam_i/annotations",
                                                                                  "/cam_j/image", "/cam_j/annotations",
-                                                                                 "/cam_i/features")}  # fmt: skip
+                                                                                 "/cam_i/features")}
     assert times["/cam_i/annotations"] == times["/cam_i/image"] == [steps[0].t_ns, steps[3].t_ns]
     assert times["/cam_j/annotations"] == times["/cam_j/image"]
     assert len(times["/cam_i/features"]) == len(steps)  # the measurements themselves stay at every step
@@ -264,7 +264,7 @@ def test_the_layout_is_in_the_form_studio_imports_and_export_writes_it(run_cli, 
     assert sorted(_mosaic_leaves(layout["layout"])) == sorted(layout["configById"])  # every panel placed, none dangling
     assert {pid.split("!")[0] for pid in layout["configById"]} == {"ImageViewPanel", "3D", "Plot"}  # 1.48's panel types
     named = [t for c in layout["configById"].values() for t in [c.get("cameraTopic"), *c.get("enabledMarkerTopics", []),
-             *c.get("topics", {}), *(p["value"].split(".")[0] for p in c.get("paths", []))] if t]  # fmt: skip
+             *c.get("topics", {}), *(p["value"].split(".")[0] for p in c.get("paths", []))] if t]
     assert named and set(named) <= set(TOPICS)
     code, out, err = run_cli("export", full_log[0], "--layout", tmp_path / LAYOUT_NAME)
     assert code == 0 and "Import layout" in out, err

@@ -22,10 +22,13 @@ def test_a_rosbag2_in_either_storage_pairs_by_header_stamp(tmp_path, rendered, s
     t = stamps(rendered)
     left = [(s + 7_000_000, ros_image(img, s, "mono16")) for s, img in zip(t, rendered.images["i"])]
     # camera j's stamps lag by 2 ms and it dropped frame 3; the recorder got them in another order than their stamps
-    right = [(s + 30_000_000 - k * 1_000_000, ros_compressed(img, s + 2_000_000)) for k, (s, img) in enumerate(zip(t, rendered.images["j"])) if k != 3]
+    right = [
+        (s + 30_000_000 - k * 1_000_000, ros_compressed(img, s + 2_000_000)) for k, (s, img) in enumerate(zip(t, rendered.images["j"])) if k != 3
+    ]
     right.reverse()
-    bag = write_bag(tmp_path / "bag", storage, {"/left/image_raw": (Image.__msgtype__, left),
-                                               "/right/image_raw/compressed": (CompressedImage.__msgtype__, right)})  # fmt: skip
+    bag = write_bag(
+        tmp_path / "bag", storage, {"/left/image_raw": (Image.__msgtype__, left), "/right/image_raw/compressed": (CompressedImage.__msgtype__, right)}
+    )
     with open_source(bag, topic_i="/left/image_raw", topic_j="/right/image_raw/compressed") as source:
         assert isinstance(source, BagSource)
         d = source.describe()
@@ -68,10 +71,14 @@ def test_unknown_encodings_and_unnamed_bayer_patterns_are_frame_statuses(tmp_pat
 
 def test_missing_topics_list_what_the_bag_holds(tmp_path, rendered):
     t = stamps(rendered)[:2]
-    bag = write_bag(tmp_path / "bag", StoragePlugin.SQLITE3, {
-        "/left/image_raw": (Image.__msgtype__, [(s, ros_image(img, s)) for s, img in zip(t, rendered.images["i"])]),
-        "/rosout_text": (String.__msgtype__, [(t[0], String(data="hello"))]),
-    })  # fmt: skip
+    bag = write_bag(
+        tmp_path / "bag",
+        StoragePlugin.SQLITE3,
+        {
+            "/left/image_raw": (Image.__msgtype__, [(s, ros_image(img, s)) for s, img in zip(t, rendered.images["i"])]),
+            "/rosout_text": (String.__msgtype__, [(t[0], String(data="hello"))]),
+        },
+    )
     with pytest.raises(SourceError) as info:
         BagSource(bag, None, None)
     assert str(info.value).splitlines() == [
@@ -97,9 +104,21 @@ def test_a_plain_mcap_file_of_ros_2_messages(tmp_path, rendered):
         schema = w.register_msgdef(Image.__msgtype__, msgdef)
         for s, a, b in zip(stamps(rendered), rendered.images["i"], rendered.images["j"]):
             for topic, img in (("/cam_i", a), ("/cam_j", b)):
-                w.write_message(topic, schema, {"header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": topic},
-                                                "height": img.shape[0], "width": img.shape[1], "encoding": "mono8", "is_bigendian": 0,
-                                                "step": img.shape[1], "data": img.tobytes()}, log_time=s, publish_time=s)  # fmt: skip
+                w.write_message(
+                    topic,
+                    schema,
+                    {
+                        "header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": topic},
+                        "height": img.shape[0],
+                        "width": img.shape[1],
+                        "encoding": "mono8",
+                        "is_bigendian": 0,
+                        "step": img.shape[1],
+                        "data": img.tobytes(),
+                    },
+                    log_time=s,
+                    publish_time=s,
+                )
         w.finish()
     with open_source(path, topic_i="/cam_i", topic_j="/cam_j") as source:
         assert isinstance(source, McapSource) and source.describe().pairs == 8
@@ -119,8 +138,10 @@ def test_a_plain_mcap_file_of_foxglove_protobuf_and_json_images(tmp_path, render
         raw, compressed = RawImageChannel("/cam_i/raw"), CompressedImageChannel("/cam_j/png")
         for s, a, b in zip(t, rendered.images["i"], rendered.images["j"]):
             stamp = Timestamp(sec=s // 10**9, nsec=s % 10**9)
-            raw.log(RawImage(timestamp=stamp, frame_id="i", width=a.shape[1], height=a.shape[0], encoding="mono8", step=a.shape[1],
-                             data=a.tobytes()), log_time=s + 1000)  # fmt: skip
+            raw.log(
+                RawImage(timestamp=stamp, frame_id="i", width=a.shape[1], height=a.shape[0], encoding="mono8", step=a.shape[1], data=a.tobytes()),
+                log_time=s + 1000,
+            )
             compressed.log(FoxCompressed(timestamp=stamp, frame_id="j", data=cv2.imencode(".png", b)[1].tobytes(), format="png"), log_time=s + 2000)
     with McapSource(path, "/cam_i/raw", "/cam_j/png") as source:
         d = source.describe()
@@ -142,10 +163,22 @@ def test_a_plain_mcap_file_of_foxglove_protobuf_and_json_images(tmp_path, render
         for s, a, b in zip(t, rendered.images["i"], rendered.images["j"]):
             stamp = {"sec": s // 10**9, "nsec": s % 10**9}
             messages = {
-                "/cam_i": {"timestamp": stamp, "frame_id": "i", "width": a.shape[1], "height": a.shape[0], "encoding": "mono8",
-                           "step": a.shape[1], "data": base64.b64encode(a.tobytes()).decode()},
-                "/cam_j": {"timestamp": stamp, "frame_id": "j", "format": "png", "data": base64.b64encode(cv2.imencode(".png", b)[1].tobytes()).decode()},
-            }  # fmt: skip
+                "/cam_i": {
+                    "timestamp": stamp,
+                    "frame_id": "i",
+                    "width": a.shape[1],
+                    "height": a.shape[0],
+                    "encoding": "mono8",
+                    "step": a.shape[1],
+                    "data": base64.b64encode(a.tobytes()).decode(),
+                },
+                "/cam_j": {
+                    "timestamp": stamp,
+                    "frame_id": "j",
+                    "format": "png",
+                    "data": base64.b64encode(cv2.imencode(".png", b)[1].tobytes()).decode(),
+                },
+            }
             for topic, msg in messages.items():
                 w.add_message(ids[topic], log_time=s, data=json.dumps(msg).encode(), publish_time=s)
         w.finish()
@@ -167,9 +200,20 @@ def test_a_truncated_or_foreign_mcap_file(tmp_path, rendered):
         schema = w.register_msgdef(Image.__msgtype__, msgdef)
         for s, a, b in zip(stamps(rendered), rendered.images["i"], rendered.images["j"]):
             for topic, img in (("/i", a), ("/j", b)):
-                w.write_message(topic, schema, {"header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": ""}, "height": 512,
-                                                "width": 640, "encoding": "mono8", "is_bigendian": 0, "step": 640, "data": img.tobytes()},
-                                log_time=s)  # fmt: skip
+                w.write_message(
+                    topic,
+                    schema,
+                    {
+                        "header": {"stamp": {"sec": s // 10**9, "nanosec": s % 10**9}, "frame_id": ""},
+                        "height": 512,
+                        "width": 640,
+                        "encoding": "mono8",
+                        "is_bigendian": 0,
+                        "step": 640,
+                        "data": img.tobytes(),
+                    },
+                    log_time=s,
+                )
         w.finish()
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])  # the recorder was killed: no summary, no footer
@@ -177,7 +221,6 @@ def test_a_truncated_or_foreign_mcap_file(tmp_path, rendered):
         frames = list(source.frames())
     good = [f for f in frames if f.status == "ok"]
     assert 2 <= len(good) < 8 and all(np.array_equal(f.image_i, rendered.images["i"][k]) for k, f in enumerate(good))
-
 
 
 def test_a_damaged_zstd_chunk_of_a_plain_mcap_file_ends_the_frames_before_it(tmp_path, rendered):
@@ -194,8 +237,11 @@ def test_a_damaged_zstd_chunk_of_a_plain_mcap_file_ends_the_frames_before_it(tmp
 
 def test_a_damaged_metadata_yaml_is_one_line(tmp_path, rendered):
     t = stamps(rendered)
-    bag = write_bag(tmp_path / "bag", StoragePlugin.SQLITE3, {topic: (Image.__msgtype__, [(s, ros_image(rendered.images[cam][0], s)) for s in t[:2]])
-                                                              for cam, topic in (("i", "/i"), ("j", "/j"))})  # fmt: skip
+    bag = write_bag(
+        tmp_path / "bag",
+        StoragePlugin.SQLITE3,
+        {topic: (Image.__msgtype__, [(s, ros_image(rendered.images[cam][0], s)) for s in t[:2]]) for cam, topic in (("i", "/i"), ("j", "/j"))},
+    )
     meta = bag / "metadata.yaml"
     good = meta.read_text()
     meta.write_text(good.replace("message_count: 2", "message_count: two"))  # rosbags sums the counts: a TypeError in it

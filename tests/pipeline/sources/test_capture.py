@@ -18,7 +18,9 @@ def test_two_captures_give_grabbed_pairs_until_one_stops(tmp_path, rendered):
         frames = list(source.frames())
     assert d.kind == "capture" and d.time_base == "video timestamps" and d.cameras["i"].origin.endswith("(OpenCV VideoCapture at 20 fps)")
     assert [f.t_ns for f in frames] == [k * 50_000_000 for k in range(6)]
-    assert all(np.array_equal(f.image_i, rendered.images["i"][k]) and np.array_equal(f.image_j, rendered.images["j"][k]) for k, f in enumerate(frames))
+    assert all(
+        np.array_equal(f.image_i, rendered.images["i"][k]) and np.array_equal(f.image_j, rendered.images["j"][k]) for k, f in enumerate(frames)
+    )
     assert source.stopped == "camera j delivered no frame after 6"
 
 

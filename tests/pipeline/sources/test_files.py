@@ -53,7 +53,7 @@ def test_tiff_stacks_and_the_times_their_tags_carry(tmp_path, rendered, kind):
             tifffile.imwrite(path, stack, imagej=True, metadata={"axes": "TYX", "finterval": 0.05})
         elif kind == "ome-delta":
             tifffile.imwrite(path, stack, ome=True, metadata={"axes": "TYX", "SignificantBits": 12,
-                             "Plane": {"DeltaT": [25.0 * k for k in range(8)], "DeltaTUnit": ["ms"] * 8}})  # fmt: skip
+                             "Plane": {"DeltaT": [25.0 * k for k in range(8)], "DeltaTUnit": ["ms"] * 8}})
         elif kind == "ome-increment":
             tifffile.imwrite(path, stack, ome=True, metadata={"axes": "TYX", "TimeIncrement": 0.025, "TimeIncrementUnit": "s"})
         else:

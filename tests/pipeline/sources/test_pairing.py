@@ -16,7 +16,7 @@ def test_jittered_stamps_pair_and_a_dropped_frame_stays_single():
     slots, interval = pair_by_stamp({"i": ti, "j": tj}, NAMES)
     assert interval == 0.05
     assert statuses(slots) == [("ok", {"i": 0, "j": 0}), ("ok", {"i": 1, "j": 1}), ("unpaired", {"i": 2}),
-                               ("ok", {"i": 3, "j": 2}), ("ok", {"i": 4, "j": 3})]  # fmt: skip
+                               ("ok", {"i": 3, "j": 2}), ("ok", {"i": 4, "j": 3})]
     assert [s.t_ns for s in slots] == ti  # a pair takes camera i's stamp
     assert "/left message 2 (stamp 100000000) has no frame of camera j within 25 ms" == slots[2].detail
 
@@ -29,7 +29,7 @@ def test_frames_more_than_half_an_interval_apart_do_not_pair():
 def test_order_of_reading_does_not_matter_and_repeats_are_named():
     slots, _ = pair_by_stamp({"i": [100 * MS, 0, 100 * MS, None], "j": [0, 100 * MS]}, NAMES)
     assert statuses(slots) == [("ok", {"i": 1, "j": 0}), ("ok", {"i": 0, "j": 1}), ("non_increasing_time", {"i": 2}),
-                               ("unreadable_image", {"i": 3})]  # fmt: skip
+                               ("unreadable_image", {"i": 3})]
     assert "stamp 100000000 repeats message 0's" in slots[2].detail
 
 

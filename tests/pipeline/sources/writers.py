@@ -154,8 +154,13 @@ def write_layout(kind: str, root: Path, rendered: Rendered) -> tuple[Path, list[
 
         storage = StoragePlugin.SQLITE3 if kind.endswith("sqlite3") else StoragePlugin.MCAP
         t = stamps(rendered)
-        streams = {"/left/image_raw": (Image.__msgtype__, [(s + 4_000_000, ros_image(img, s, "mono16")) for s, img in zip(t, rendered.images["i"])]),
-                   "/right/image_raw/compressed": (CompressedImage.__msgtype__, [(s + 6_000_000, ros_compressed(img, s)) for s, img in zip(t, rendered.images["j"])])}  # fmt: skip
+        streams = {
+            "/left/image_raw": (Image.__msgtype__, [(s + 4_000_000, ros_image(img, s, "mono16")) for s, img in zip(t, rendered.images["i"])]),
+            "/right/image_raw/compressed": (
+                CompressedImage.__msgtype__,
+                [(s + 6_000_000, ros_compressed(img, s)) for s, img in zip(t, rendered.images["j"])],
+            ),
+        }
         bag = write_bag(root / "bag", storage, streams)
         return bag, ["--topic-i", "/left/image_raw", "--topic-j", "/right/image_raw/compressed"], T0
     if kind == "mcap-foxglove":
@@ -169,8 +174,10 @@ def write_layout(kind: str, root: Path, rendered: Rendered) -> tuple[Path, list[
             raw, compressed = RawImageChannel("/cam_i"), CompressedImageChannel("/cam_j")
             for s, a, b in zip(stamps(rendered), rendered.images["i"], rendered.images["j"]):
                 stamp = Timestamp(sec=s // 10**9, nsec=s % 10**9)
-                raw.log(RawImage(timestamp=stamp, frame_id="i", width=a.shape[1], height=a.shape[0], encoding="mono8", step=a.shape[1],
-                                 data=a.tobytes()), log_time=s)  # fmt: skip
+                raw.log(
+                    RawImage(timestamp=stamp, frame_id="i", width=a.shape[1], height=a.shape[0], encoding="mono8", step=a.shape[1], data=a.tobytes()),
+                    log_time=s,
+                )
                 compressed.log(FoxCompressed(timestamp=stamp, frame_id="j", data=cv2.imencode(".png", b)[1].tobytes(), format="png"), log_time=s)
         return path, ["--topic-i", "/cam_i", "--topic-j", "/cam_j"], T0
     raise ValueError(kind)
