@@ -20,7 +20,7 @@ amplified; a pair whose ``G`` has rank < 3 or a condition number above
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -83,6 +83,7 @@ class Camera:
     jacobian_px_per_um: np.ndarray
     origin_px: np.ndarray
     image_size_px: tuple[int, int]
+    _viewing_direction: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         jac = check_array(self.jacobian_px_per_um, "jacobian_px_per_um", (2, 3))
@@ -119,6 +120,9 @@ class Calibration:
 
     i: Camera
     j: Camera
+    _condition_number: float = field(init=False, repr=False)
+    _stacked_jacobian: np.ndarray = field(init=False, repr=False)
+    _pinv: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self):
         for name in ("i", "j"):

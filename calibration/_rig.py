@@ -117,5 +117,5 @@ def rig_calibration(
         s = np.array([[1 + aspect / 2, skew], [0.0, 1 - aspect / 2]])
         jac = scale * s @ _AXES[name] @ rot @ coupling
         w, h = image_size_px
-        cams[name] = Camera(jac, [(w - 1) / 2, (h - 1) / 2], image_size_px)
+        cams[name] = Camera(jac, np.array([(w - 1) / 2, (h - 1) / 2]), image_size_px)
     return Calibration(cams["i"], cams["j"])

@@ -123,7 +123,10 @@ def _shipped(staging: Path) -> list[str]:
     """
     folders = []
     for name in PACKAGES:
-        folder = Path(importlib.util.find_spec(name).submodule_search_locations[0])
+        spec = importlib.util.find_spec(name)
+        if spec is None or not spec.submodule_search_locations:
+            raise RuntimeError(f"the package {name} to ship to the workers is not importable as a folder here")
+        folder = Path(spec.submodule_search_locations[0])
         if folder.name != name:
             folder = Path(shutil.copytree(folder, staging / name, ignore=shutil.ignore_patterns(*_EXCLUDES)))
         folders.append(str(folder))

@@ -291,7 +291,11 @@ def build_stages(
     """``[(stage, step function)]`` of the stages from ``start`` (default: the first) to ``stop`` (default: the last), both included."""
     first = 0 if start is None else STAGES.index(stage(start))
     last = len(STAGES) - 1 if stop is None else STAGES.index(stage(stop))
-    return [(s, s.factory(**stage_params(config, s))) for s in STAGES[first : last + 1]]
+    built = []
+    for s in STAGES[first : last + 1]:
+        assert s.factory is not None  # every stage of STAGES has one (the source and the plant are not built here)
+        built.append((s, s.factory(**stage_params(config, s))))
+    return built
 
 
 def previous_topics(nodes: Iterable[Stage]) -> tuple[str, ...]:

@@ -50,7 +50,7 @@ import functools
 import math
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Annotated, ClassVar
 
@@ -532,14 +532,18 @@ def _fields(cls) -> list:
     return [(f, hints[f.name]) for f in dataclasses.fields(cls)]
 
 
-@functools.cache
-def _plan(cls) -> list:
-    """``[(field name, nullable, converter, emitter, error path)]`` of a record class, cached.
+def _build_plan(cls: type) -> list:
+    """``[(field name, nullable, converter, emitter, error path)]`` of a record class (cached: :data:`_plan`).
 
     Built once per class: construction, :meth:`Record.from_json` and
     :meth:`Record.to_json` run at every message and only look their field types up here.
     """
     return [(f.name, _split_optional(tp)[1], _coercer(tp), _emitter(tp), f"{cls.__name__}.{f.name}") for f, tp in _fields(cls)]
+
+
+#: :func:`_build_plan` cached per class; typed as a plain function of a class (mypy takes a class object for its
+#: instances when it checks ``functools.cache``'s Hashable argument)
+_plan: Callable[[type], list] = functools.cache(_build_plan)
 
 
 def _split_optional(tp):

@@ -307,7 +307,7 @@ def write_report(out_dir: Path, rows: Sequence[dict], modes: Sequence[str], titl
         values = {m: [float(r[column]) for r in by_mode[m] if keep(r) and r.get(column)] for m in modes}
         every = [v for vs in values.values() for v in vs]
         if every:
-            bins = np.linspace(min(every), max(every) if max(every) > min(every) else min(every) + 1, 30)
+            bins = np.linspace(min(every), max(every) if max(every) > min(every) else min(every) + 1, 30).tolist()
             for m in modes:
                 ax.hist(values[m], bins=bins, histtype="step", linewidth=1.5, label=f"{m} ({len(values[m])} runs)")
             ax.legend(fontsize=8)

@@ -152,6 +152,7 @@ def study_run(scenario, changes: dict):
         sc = dataclasses.replace(sc, track=dataclasses.replace(sc.track, driven="none"))
     clock = SimulatedClock()
     pose = StagePose(sc.b.end_center_um, tilt_from_axis(sc.b.axis))
+    stage: _Mass | SyntheticStage
     if mass_s is not None:
         stage = _Mass(pose, mass_s, clock)
     else:
