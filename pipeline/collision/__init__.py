@@ -38,7 +38,7 @@ from pipeline._numba_cache import drop_stale_cache
 
 drop_stale_cache(Path(__file__).parent)
 
-from pipeline.collision._detect import (  # noqa: E402  (after the cache check)
+from pipeline.collision._api import (  # noqa: E402  (after the cache check)
     PERP_TOL,
     TOUCH_TOL_UM,
     BatchReport,

@@ -41,7 +41,7 @@ two bodies, and each kind is found exactly:
   the nearest (and, for deep penetration, the farthest) point of B's rim circle.
 
 Each 1-D critical-point search brackets the sign changes of an analytic
-derivative on a fixed grid and polishes every root with safeguarded Newton
+derivative on a grid (finer for a small rim against a large one) and polishes every root with safeguarded Newton
 steps to ~1e-12 rad; ``o`` is stationary at its critical points, so the
 distance error is quadratic in that residual (far below 1e-9 relative).
 Every candidate ``w`` gives a valid bound, so the minimum over candidates is
@@ -63,7 +63,7 @@ from numba import njit
 
 from pipeline.collision._vec import add, axpy, clamp_disk, cross, dot, norm, perp_basis, reject, scale, sub, unit
 
-__all__ = ["signed_distance", "FEATURE_NAMES"]
+__all__ = ["signed_distance", "FEATURE_NAMES", "SCRATCH_LEN"]
 
 #: Feature codes returned for the witness points.
 FACE, RIM, LATERAL = 0, 1, 2
@@ -83,7 +83,14 @@ _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may
 # lets the halves overlap by 15 degrees of x, so that a root where they meet
 # is bracketed inside one of them whatever the rounding at the seam.
 _T_MAX = float(np.tan(np.radians(52.5)))
-_T_GRID = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)))  # 15 degree steps of x
+#: Rim-against-rim sampling step: 15 degrees of x, or a quarter of the angle that the other
+#: rim's radius subtends on this rim when that is finer (a small rim near a large one packs
+#: up to four critical points into a few degrees), but not below _X_STEP_MIN_DEG.
+_X_STEP_MAX_DEG = 15.0
+_X_STEP_MIN_DEG = 0.85
+_GRID_MAX = int(np.ceil(210.0 / _X_STEP_MIN_DEG)) + 1  # samples per half at the finest step
+#: Length of the work space signed_distance needs: quartic breaks, roots, grid and samples.
+SCRATCH_LEN = 24 + 48 + 2 * _GRID_MAX
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -288,28 +295,35 @@ def _rimrim(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
 
 
 @njit(cache=True, error_model="numpy")
-def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, f, out, m):
+def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, grid, f, out, m):
     """Append the rim-to-rim critical points of one half (as ``t``) to ``out``.
 
-    Sign changes of the derivative on a 15-degree grid are polished with
-    safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2)); where the
-    derivative dips towards zero between samples without changing sign (two
-    nearly merged roots may hide there) the dip is polished and kept too: an
-    extra candidate costs time, never accuracy.
+    Sign changes of the derivative on a grid of x (step: ``_X_STEP_MAX_DEG``,
+    finer for a small other rim ``rb`` against this rim's ``ra``) are
+    polished with safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2));
+    where the derivative dips towards zero between samples without changing
+    sign (two nearly merged roots may hide there) the dip is polished and
+    kept too: an extra candidate costs time, never accuracy.  ``grid`` and
+    ``f`` are work space of length >= ``_GRID_MAX``.
     """
-    n = _T_GRID.shape[0]
+    step = min(_X_STEP_MAX_DEG, max(_X_STEP_MIN_DEG, math.degrees(0.25 * rb / ra)))
+    n = int(math.ceil(210.0 / step)) + 1
     fmax = 0.0
     for k in range(n):
-        f[k] = _rimrim(_T_GRID[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[0]
+        grid[k] = math.tan(math.radians(-52.5 + 105.0 * k / (n - 1)))
+        f[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[0]
         fmax = max(fmax, abs(f[k]))
+    cap = out.shape[0]
     for k in range(n - 1):
+        if m == cap:
+            break
         f0 = f[k]
         f1 = f[k + 1]
         if f0 == 0.0:
-            out[m] = _T_GRID[k]
+            out[m] = grid[k]
             m += 1
         elif f0 * f1 < 0.0:
-            lo, hi, flo = _T_GRID[k], _T_GRID[k + 1], f0
+            lo, hi, flo = grid[k], grid[k + 1], f0
             x = lo - f0 * (hi - lo) / (f1 - f0)
             for _ in range(40):
                 fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
@@ -330,14 +344,14 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, f, out, m):
             out[m] = x
             m += 1
         elif 0 < k and abs(f0) < _DIP_REL * fmax and abs(f0) < abs(f[k - 1]) and abs(f0) < abs(f1) and f[k - 1] * f0 > 0.0:
-            x = _T_GRID[k]
+            x = grid[k]
             for _ in range(6):
                 fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
                 dfdt = dfx * 2.0 / (1.0 + x * x)
                 if dfdt == 0.0:
                     break
                 xn = x - fx / dfdt
-                if not (_T_GRID[k - 1] < xn < _T_GRID[k + 1]):
+                if not (grid[k - 1] < xn < grid[k + 1]):
                     break
                 x = xn
             out[m] = x
@@ -683,7 +697,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
         Unit axes, from the end disk into the body.
     ra, rb : float
         Radii (µm), > 0.
-    scratch : ndarray of float64, shape (>= 48,)
+    scratch : ndarray of float64, shape (>= SCRATCH_LEN,)
         Work space, so that the kernel allocates nothing.
 
     Returns
@@ -775,7 +789,9 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
     # the full search: every critical point of every kind of feature pair, each
     # family skipped when a bound shows it cannot beat the best (see _rim_relevant)
     work = scratch[:24]
-    roots = scratch[24:48]
+    roots = scratch[24:72]
+    grid = scratch[72 : 72 + _GRID_MAX]
+    samples = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
     cos_t = abs(dot(da, db))
     overlap = _overlap_shown(p, q, ca, da, ra, cb, db, rb)
     coeffs_b = _rim_axis_coeffs(cb, e1b, e2b, rb, ca, da)  # B's rim around A's axis
@@ -805,7 +821,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             # apart (best < 0), the nearest branch completes the candidates
             break
         for back in (False, True):
-            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, work, roots, 0)
+            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, grid, samples, roots, 0)
             for k in range(m):
                 c, sn = _cs(roots[k], back)
                 p = axpy(ra * c, e1a, axpy(ra * sn, e2a, ca))
@@ -813,17 +829,20 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
                 uu = norm(u)
                 if uu == 0.0:
                     continue
-                q = axpy(sig * rb / uu, u, cb)
-                d = sub(q, p)
-                dd = norm(d)
-                if dd == 0.0:
-                    continue
-                for sgn in (1.0, -1.0):
-                    w = scale(d, sgn / dd)
-                    if _in_lune(w, da, db):
-                        o = _o(w, delta, da, ra, db, rb)
-                        if o < best:
-                            best, bw = o, w
+                # at a critical point q - p is normal to both rims, so parallel to the
+                # cross product of their tangents: a direction that stays sharp when the
+                # rims touch (q - p vanishes) and q - p itself is rounding noise
+                t_a = axpy(-sn, e1a, scale(e2a, c))
+                for d in (sub(axpy(sig * rb / uu, u, cb), p), cross(t_a, cross(db, u))):
+                    dd = norm(d)
+                    if dd == 0.0:
+                        continue
+                    for sgn in (1.0, -1.0):
+                        w = scale(d, sgn / dd)
+                        if _in_lune(w, da, db):
+                            o = _o(w, delta, da, ra, db, rb)
+                            if o < best:
+                                best, bw = o, w
 
     p, q, fa, fb = _witness(bw, ca, da, ra, cb, db, rb)
     return -best, bw, p, q, fa, fb

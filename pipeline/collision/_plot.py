@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.collision._detect import Cylinder, CollisionReport
+from pipeline.collision._api import Cylinder, CollisionReport
 from pipeline.collision._vec import perp_basis
 
 __all__ = ["projected_contour", "plot_projection"]

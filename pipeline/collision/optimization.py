@@ -26,7 +26,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from pipeline._validation import check_positive
-from pipeline.collision._detect import Cylinder
+from pipeline.collision._api import Cylinder
 
 __all__ = ["OptimizationResult", "detect_optimization", "LAMBDA_UM"]
 

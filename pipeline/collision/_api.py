@@ -9,7 +9,7 @@ import numpy as np
 from numba import njit, prange
 
 from pipeline._validation import check_array, check_finite_scalar, check_nonnegative, check_positive, check_unit_vector, check_vector, check_vectors
-from pipeline.collision._exact import FEATURE_NAMES, signed_distance
+from pipeline.collision._exact import FEATURE_NAMES, SCRATCH_LEN, signed_distance
 from pipeline.collision._paper import N_PARAMS, paper_case
 from pipeline.messages import PARAM_NAMES
 
@@ -33,7 +33,6 @@ TOUCH_TOL_UM = 0.5
 #: sin(0.1 degree), the resolution of the paper's image angles.
 PERP_TOL = math.sin(math.radians(0.1))
 
-_SCRATCH = 48
 
 
 def axis_from_image_angles(phi_i_rad: float, phi_j_rad: float, *, up: bool) -> np.ndarray:
@@ -236,7 +235,7 @@ def _pair_packed(pa, pb, touch_tol, perp_tol, paper_literal):
     r = _pair(
         (pa[0], pa[1], pa[2]), (pa[3], pa[4], pa[5]), pa[6],
         (pb[0], pb[1], pb[2]), (pb[3], pb[4], pb[5]), pb[6],
-        touch_tol, perp_tol, paper_literal, np.empty(_SCRATCH), out[17:],
+        touch_tol, perp_tol, paper_literal, np.empty(SCRATCH_LEN), out[17:],
     )  # fmt: skip
     out[0] = r[0]
     out[1] = 1.0 if r[1] else 0.0
@@ -256,7 +255,7 @@ def _batch(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, cas
     n = ca.shape[0]
     chunk = 256
     for c in prange((n + chunk - 1) // chunk):
-        scratch = np.empty(_SCRATCH)
+        scratch = np.empty(SCRATCH_LEN)
         for k in range(c * chunk, min(n, (c + 1) * chunk)):
             r = _pair(
                 (ca[k, 0], ca[k, 1], ca[k, 2]),
