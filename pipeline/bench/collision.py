@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 
 HELP = "collision detection: scalar detect vs python-fcl and SLSQP, detect_batch vs a python-fcl loop"
@@ -64,7 +63,7 @@ def fcl_pose(center_um: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.nd
 def run(args) -> int:
     import fcl
 
-    from pipeline.bench._timing import median_seconds, print_table
+    from pipeline.bench._timing import median_seconds, print_table, yardstick_ms
     from pipeline.collision import detect, detect_batch
     from pipeline.collision.optimization import detect_optimization
 
@@ -143,6 +142,8 @@ def run(args) -> int:
         ["query", "microservo", "python-fcl", "ratio", "target"],
         [["pairs/s", ours_rate, fcl_rate, ours_rate / fcl_rate, ">= 3.0"]],
     )
+    yardstick = yardstick_ms()
+    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {yardstick:.2f} ms (issue 14's rates are for 5 ms)")
     print("3. the paper's own figures (Intel i3 3.3 GHz): projection 0.17-0.42 ms, optimisation about 33 ms, SWIFT about 5 ms")
     print(f"   here: projection (detect) {np.median(ours) * 1e3:.4f} ms, optimisation (SLSQP) {np.median(opt) * 1e3:.2f} ms")
     return 0

@@ -89,8 +89,8 @@ _T_MAX = float(np.tan(np.radians(52.5)))
 _X_STEP_MAX_DEG = 15.0
 _X_STEP_MIN_DEG = 0.85
 _GRID_MAX = int(np.ceil(210.0 / _X_STEP_MIN_DEG)) + 1  # samples per half at the finest step
-#: Length of the work space signed_distance needs: quartic breaks, roots, grid and samples.
-SCRATCH_LEN = 24 + 48 + 2 * _GRID_MAX
+#: Length of the work space signed_distance needs: quartic breaks, roots, grid, samples, slopes.
+SCRATCH_LEN = 24 + 48 + 3 * _GRID_MAX
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -295,55 +295,126 @@ def _rimrim(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
 
 
 @njit(cache=True, error_model="numpy")
-def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, grid, f, out, m):
+def _rimrim_root(lo, hi, flo, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """The root of the rim-to-rim derivative bracketed by ``lo``, ``hi`` (values ``flo``, ``fhi``)."""
+    x = lo - flo * (hi - lo) / (fhi - flo)
+    for _ in range(40):
+        fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+        if fx == 0.0:
+            break
+        if (fx < 0.0) == (flo < 0.0):
+            lo, flo = x, fx
+        else:
+            hi = x
+        dfdt = dfx * 2.0 / (1.0 + x * x)
+        xn = x - fx / dfdt if dfdt != 0.0 else 0.5 * (lo + hi)
+        if not (min(lo, hi) < xn < max(lo, hi)):
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) < _ROOT_TOL:
+            return xn
+        x = xn
+    return x
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _rimrim_gap(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """|p - q| at the rim angle of ``t``: the rim point p and the nearest (farthest) point q of the other rim."""
+    c, sn = _cs(t, back)
+    s = s0 + s1 * c + s2 * sn
+    rho = math.sqrt(max(k0 + a1 * c + b1 * sn + a2 * (c * c - sn * sn) + b2 * 2.0 * sn * c, 0.0))
+    return math.hypot(s, rho - sig * rb)
+
+
+@njit(cache=True, error_model="numpy")
+def _rimrim_scan(lo, hi, flo, fhi, dlo, dhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m):
+    """Append the roots of the rim-to-rim derivative h between two samples (``flo`` != 0).
+
+    A sign change brackets a root.  Two roots can hide between samples of one
+    sign: where |h| falls at ``lo`` and rises at ``hi``, the minimum of |h| (a
+    root of h') is found by bisection; it splits the interval into two
+    brackets when h changes sign there, and is kept as a candidate otherwise
+    (a near-double root).
+    """
+    if flo * fhi < 0.0:
+        out[m] = _rimrim_root(lo, hi, flo, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+        return m + 1
+    if flo * dlo < 0.0 and fhi * dhi > 0.0:
+        a, b, da_ = lo, hi, dlo
+        for _ in range(50):
+            mid = 0.5 * (a + b)
+            dmid = _rimrim(mid, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[1]
+            if (dmid < 0.0) == (da_ < 0.0):
+                a, da_ = mid, dmid
+            else:
+                b = mid
+        mid = 0.5 * (a + b)
+        fm = _rimrim(mid, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[0]
+        if fm * flo < 0.0:
+            out[m] = _rimrim_root(lo, mid, flo, fm, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            out[m + 1] = _rimrim_root(mid, hi, fm, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            return m + 2
+        out[m] = mid
+        return m + 1
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, lip, grid, f, df, out, m):
     """Append the rim-to-rim critical points of one half (as ``t``) to ``out``.
 
-    Sign changes of the derivative on a grid of x (step: ``_X_STEP_MAX_DEG``,
-    finer for a small other rim ``rb`` against this rim's ``ra``) are
-    polished with safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2));
-    where the derivative dips towards zero between samples without changing
-    sign (two nearly merged roots may hide there) the dip is polished and
-    kept too: an extra candidate costs time, never accuracy.  ``grid`` and
-    ``f`` are work space of length >= ``_GRID_MAX``.
+    The derivative h is sampled on a grid of x (step: ``_X_STEP_MAX_DEG``,
+    finer for a small other rim ``rb`` against this rim's ``ra``) and each
+    interval scanned by :func:`_rimrim_scan`; roots are polished with
+    safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2)).  Nearly
+    coincident rims pack three critical points into a degree or two: an
+    interval where the gap |p - q| may drop below ``limit`` (a rim-rim
+    candidate in contact has o = |p - q|; ``lip`` bounds the gap's rate in x;
+    a negative ``limit`` turns this off) is scanned again in 16 parts.  A grid
+    point where |h| dips below its neighbours is polished and kept too: an
+    extra candidate costs time, never accuracy.  ``grid``, ``f`` and ``df``
+    are work space of length >= ``_GRID_MAX``.
     """
     step = min(_X_STEP_MAX_DEG, max(_X_STEP_MIN_DEG, math.degrees(0.25 * rb / ra)))
     n = int(math.ceil(210.0 / step)) + 1
     fmax = 0.0
     for k in range(n):
         grid[k] = math.tan(math.radians(-52.5 + 105.0 * k / (n - 1)))
-        f[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[0]
+        f[k], df[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
         fmax = max(fmax, abs(f[k]))
-    cap = out.shape[0]
+    half_step = 0.5 * math.radians(210.0 / (n - 1))
+    cap = out.shape[0] - 1
     for k in range(n - 1):
-        if m == cap:
+        if m >= cap:
             break
         f0 = f[k]
         f1 = f[k + 1]
         if f0 == 0.0:
             out[m] = grid[k]
             m += 1
-        elif f0 * f1 < 0.0:
-            lo, hi, flo = grid[k], grid[k + 1], f0
-            x = lo - f0 * (hi - lo) / (f1 - f0)
-            for _ in range(40):
-                fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
-                if fx == 0.0:
+            continue
+        near = limit >= 0.0 and (
+            min(_rimrim_gap(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb),
+                _rimrim_gap(grid[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)) - lip * half_step < limit
+        )  # fmt: skip
+        if near:
+            th0 = math.atan(grid[k])
+            th1 = math.atan(grid[k + 1])
+            tl, fl, dl = grid[k], f0, df[k]
+            for j in range(1, 17):
+                tr = grid[k + 1] if j == 16 else math.tan(th0 + (th1 - th0) * j / 16.0)
+                fr, dr = _rimrim(tr, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+                if m >= cap:
                     break
-                if (fx < 0.0) == (flo < 0.0):
-                    lo, flo = x, fx
+                if fl == 0.0:
+                    out[m] = tl
+                    m += 1
                 else:
-                    hi = x
-                dfdt = dfx * 2.0 / (1.0 + x * x)
-                xn = x - fx / dfdt if dfdt != 0.0 else 0.5 * (lo + hi)
-                if not (min(lo, hi) < xn < max(lo, hi)):
-                    xn = 0.5 * (lo + hi)
-                if abs(xn - x) < _ROOT_TOL:
-                    x = xn
-                    break
-                x = xn
-            out[m] = x
-            m += 1
-        elif 0 < k and abs(f0) < _DIP_REL * fmax and abs(f0) < abs(f[k - 1]) and abs(f0) < abs(f1) and f[k - 1] * f0 > 0.0:
+                    m = _rimrim_scan(tl, tr, fl, fr, dl, dr, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m)
+                tl, fl, dl = tr, fr, dr
+            continue
+        m0 = m
+        m = _rimrim_scan(grid[k], grid[k + 1], f0, f1, df[k], df[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m)
+        if m == m0 and 0 < k and abs(f0) < _DIP_REL * fmax and abs(f0) < abs(f[k - 1]) and abs(f0) < abs(f1) and f[k - 1] * f0 > 0.0:
             x = grid[k]
             for _ in range(6):
                 fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
@@ -792,6 +863,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
     roots = scratch[24:72]
     grid = scratch[72 : 72 + _GRID_MAX]
     samples = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
+    slopes = scratch[72 + 2 * _GRID_MAX : 72 + 3 * _GRID_MAX]
     cos_t = abs(dot(da, db))
     overlap = _overlap_shown(p, q, ca, da, ra, cb, db, rb)
     coeffs_b = _rim_axis_coeffs(cb, e1b, e2b, rb, ca, da)  # B's rim around A's axis
@@ -812,6 +884,8 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
 
     # rim against rim: A's rim point to the nearest (then farthest) point of B's rim;
     # rho_B^2 on A's rim has the coefficients k0..b2
+    # the gap |p - q| moves at most |p'| + |q'| <= ra (1 + rb / rho) per radian of A's rim angle
+    lip = ra * (1.0 + rb / max(_rho_range(coeffs)[0], 1e-12 * rb))
     s0 = -dot(delta, db)
     s1 = ra * dot(e1a, db)
     s2 = ra * dot(e2a, db)
@@ -821,7 +895,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             # apart (best < 0), the nearest branch completes the candidates
             break
         for back in (False, True):
-            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, grid, samples, roots, 0)
+            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, best, lip, grid, samples, slopes, roots, 0)
             for k in range(m):
                 c, sn = _cs(roots[k], back)
                 p = axpy(ra * c, e1a, axpy(ra * sn, e2a, ca))

@@ -184,7 +184,7 @@ def _lune_frame(da, db):
     return n, m1, m2, g
 
 
-def lune_depth(ca, da, ra, cb, db, rb, *, grid: tuple[int, int] = (49, 25), starts: int = 8, iterations: int = 150, seed: int = 0):
+def lune_depth(ca, da, ra, cb, db, rb, *, chunk: int = 500, **options):
     """Reference signed overlap ``min o(w)`` of semi-infinite cylinders, dense search plus local polish.
 
     Vectorised over N pairs (arrays (N, 3) and (N,)).  ``o(w) = h_a(w) +
@@ -196,18 +196,28 @@ def lune_depth(ca, da, ra, cb, db, rb, *, grid: tuple[int, int] = (49, 25), star
     exactly onto a box: ``w = cos phi n + sin phi (cos th d_b + sin th m)``,
     ``phi in [0, pi]``, ``th = -pi/2 + s g``, ``s in [0, 1]`` (``g`` the
     angle between the axes).  A ``grid`` over (phi, s) gives the ``starts``
-    lowest local minima of the grid and the lowest point of each lune edge;
+    lowest local minima of the grid, the lowest point of each lune edge and
+    the end faces' normals (kinks of ``o``);
     each is polished in the box by rounds that try a compass pattern (8
     directions turned at random, the step growing after a move and halving
     when none improves) and Newton steps on a finite-difference gradient and
     Hessian (full, and along each coordinate alone, for minima on an edge),
-    clipped to the box, keeping the lowest point.  Exactly parallel axes
-    (g = 0) are not covered.
+    clipped to the box, keeping the lowest point; after a quarter of the
+    rounds only the three lowest starts go on.  Exactly parallel axes
+    (g = 0) are not covered.  ``options``: ``grid`` (default (49, 25)),
+    ``starts`` (8), ``iterations`` (150), ``seed`` (0); pairs go ``chunk`` at a
+    time.
 
     Returns ``(o_min (N,), w (N, 3))``.
     """
-    ca, da, cb, db = (np.asarray(x, float) for x in (ca, da, cb, db))
-    ra, rb = np.asarray(ra, float), np.asarray(rb, float)
+    ca, da, cb, db = (np.atleast_2d(np.asarray(x, float)) for x in (ca, da, cb, db))
+    ra, rb = np.atleast_1d(np.asarray(ra, float)), np.atleast_1d(np.asarray(rb, float))
+    parts = [_lune_depth(*(x[i : i + chunk] for x in (ca, da, ra, cb, db, rb)), **options) for i in range(0, len(ra), chunk)]
+    return np.concatenate([o for o, _ in parts]), np.concatenate([w for _, w in parts])
+
+
+def _lune_depth(ca, da, ra, cb, db, rb, *, grid=(49, 25), starts=8, iterations=150, seed=0):
+    """:func:`lune_depth` on one chunk of pairs."""
     n, m1, m2, g = _lune_frame(da, db)
     delta = cb - ca
     npairs = len(g)
@@ -242,8 +252,10 @@ def lune_depth(ca, da, ra, cb, db, rb, *, grid: tuple[int, int] = (49, 25), star
     # and the lowest grid point of each edge (s = 0: w.d_b = 0; s = 1: w.d_a = 0)
     edges = [np.argmin(o_grid[:, :, j], axis=1) * n_s + j for j in (0, n_s - 1)]
     pick = np.column_stack([pick, *edges])
-    phi = phi_g.ravel()[pick]
-    s = s_g.ravel()[pick]
+    # and the end faces' normals w = d_b, w = -d_a (kinks of o, in the lune when g >= pi/2)
+    gc = np.maximum(g, 1e-12)[:, None]
+    phi = np.column_stack([phi_g.ravel()[pick], np.full((npairs, 2), 0.5 * np.pi)])
+    s = np.column_stack([s_g.ravel()[pick], np.clip(np.column_stack([0.5 * np.pi / gc, 1.0 - 0.5 * np.pi / gc]), 0.0, 1.0)])
     o = overlap(phi, s)
     step_phi = np.full(phi.shape, np.pi / (n_phi - 1))
     step_s = np.full(phi.shape, 1.0 / (n_s - 1))
@@ -252,7 +264,11 @@ def lune_depth(ca, da, ra, cb, db, rb, *, grid: tuple[int, int] = (49, 25), star
     h_s = (1e-5 / np.maximum(g, 1e-12))[:, None]
     rng = np.random.default_rng(seed)
     k = np.arange(8)
-    for _ in range(iterations):
+    for it in range(iterations):
+        if it == iterations // 4:
+            # a quarter of the way: polish on only the three lowest starts of each pair
+            keep = np.argsort(o, axis=1)[:, :3]
+            o, phi, s, step_phi, step_s = (np.take_along_axis(x, keep, 1) for x in (o, phi, s, step_phi, step_s))
         cands = []
         turn = rng.uniform(0.0, 2.0 * np.pi)
         for j in range(8):
