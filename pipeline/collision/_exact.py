@@ -41,7 +41,7 @@ two bodies, and each kind is found exactly:
   the nearest (and, for deep penetration, the farthest) point of B's rim circle.
 
 Each 1-D critical-point search brackets the sign changes of an analytic
-derivative on a grid (finer for a small rim against a large one) and polishes every root with safeguarded Newton
+derivative on a grid (refined where two rims come close) and polishes every root with safeguarded Newton
 steps to ~1e-12 rad; ``o`` is stationary at its critical points, so the
 distance error is quadratic in that residual (far below 1e-9 relative).
 Every candidate ``w`` gives a valid bound, so the minimum over candidates is
@@ -83,14 +83,10 @@ _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may
 # lets the halves overlap by 15 degrees of x, so that a root where they meet
 # is bracketed inside one of them whatever the rounding at the seam.
 _T_MAX = float(np.tan(np.radians(52.5)))
-#: Rim-against-rim sampling step: 15 degrees of x, or a quarter of the angle that the other
-#: rim's radius subtends on this rim when that is finer (a small rim near a large one packs
-#: up to four critical points into a few degrees), but not below _X_STEP_MIN_DEG.
-_X_STEP_MAX_DEG = 15.0
-_X_STEP_MIN_DEG = 0.85
-_GRID_MAX = int(np.ceil(210.0 / _X_STEP_MIN_DEG)) + 1  # samples per half at the finest step
-#: Length of the work space signed_distance needs: quartic breaks, roots, grid, samples, slopes.
-SCRATCH_LEN = 24 + 48 + 3 * _GRID_MAX
+_T_GRID = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)))  # 15 degree steps of x
+_GRID_MAX = _T_GRID.shape[0]
+#: Length of the work space signed_distance needs: quartic breaks, roots, samples and slopes.
+SCRATCH_LEN = 24 + 48 + 2 * _GRID_MAX
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -359,29 +355,31 @@ def _rimrim_scan(lo, hi, flo, fhi, dlo, dhi, back, sig, k0, a1, b1, a2, b2, s0, 
 
 
 @njit(cache=True, error_model="numpy")
-def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, lip, grid, f, df, out, m):
+def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, lip, f, df, out, m):
     """Append the rim-to-rim critical points of one half (as ``t``) to ``out``.
 
-    The derivative h is sampled on a grid of x (step: ``_X_STEP_MAX_DEG``,
-    finer for a small other rim ``rb`` against this rim's ``ra``) and each
-    interval scanned by :func:`_rimrim_scan`; roots are polished with
-    safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2)).  Nearly
-    coincident rims pack three critical points into a degree or two: an
+    The derivative h is sampled on a 15-degree grid of x (``_T_GRID``) and
+    each interval scanned by :func:`_rimrim_scan`; roots are polished with
+    safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2)).  A small rim
+    near a large one, or nearly coincident rims, pack three or four critical
+    points into a few degrees (nearly antiparallel rims into 1.3): an
     interval where the gap |p - q| may drop below ``limit`` (a rim-rim
     candidate in contact has o = |p - q|; ``lip`` bounds the gap's rate in x;
-    a negative ``limit`` turns this off) is scanned again in 16 parts.  A grid
-    point where |h| dips below its neighbours is polished and kept too: an
-    extra candidate costs time, never accuracy.  ``grid``, ``f`` and ``df``
-    are work space of length >= ``_GRID_MAX``.
+    a negative ``limit`` turns this off) and below ``ra`` times half a step
+    (farther apart, the rims vary smoothly over an interval) is scanned
+    again in 16 parts.  A grid point where |h| dips below its neighbours is
+    polished and kept too: an extra candidate costs time, never accuracy.
+    ``f`` and ``df`` are work space of length >= ``_GRID_MAX``.
     """
-    step = min(_X_STEP_MAX_DEG, max(_X_STEP_MIN_DEG, math.degrees(0.25 * rb / ra)))
-    n = int(math.ceil(210.0 / step)) + 1
+    grid = _T_GRID
+    n = grid.shape[0]
     fmax = 0.0
     for k in range(n):
-        grid[k] = math.tan(math.radians(-52.5 + 105.0 * k / (n - 1)))
         f[k], df[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
         fmax = max(fmax, abs(f[k]))
     half_step = 0.5 * math.radians(210.0 / (n - 1))
+    # rims apart by more than ra times half a step vary smoothly over one interval
+    limit = min(limit, ra * half_step)
     cap = out.shape[0] - 1
     for k in range(n - 1):
         if m >= cap:
@@ -861,9 +859,8 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
     # family skipped when a bound shows it cannot beat the best (see _rim_relevant)
     work = scratch[:24]
     roots = scratch[24:72]
-    grid = scratch[72 : 72 + _GRID_MAX]
-    samples = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
-    slopes = scratch[72 + 2 * _GRID_MAX : 72 + 3 * _GRID_MAX]
+    samples = scratch[72 : 72 + _GRID_MAX]
+    slopes = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
     cos_t = abs(dot(da, db))
     overlap = _overlap_shown(p, q, ca, da, ra, cb, db, rb)
     coeffs_b = _rim_axis_coeffs(cb, e1b, e2b, rb, ca, da)  # B's rim around A's axis
@@ -895,7 +892,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             # apart (best < 0), the nearest branch completes the candidates
             break
         for back in (False, True):
-            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, best, lip, grid, samples, slopes, roots, 0)
+            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, best, lip, samples, slopes, roots, 0)
             for k in range(m):
                 c, sn = _cs(roots[k], back)
                 p = axpy(ra * c, e1a, axpy(ra * sn, e2a, ca))
