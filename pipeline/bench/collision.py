@@ -135,12 +135,15 @@ def run(args) -> int:
             fcl.collide(oa, ob, request, fcl.CollisionResult())
 
     t_fcl = median_seconds(fcl_loop, repeat=3, number=1, warmup=0)
-    ours_rate = args.pairs / t_batch
+    t_contact = median_seconds(lambda: detect_batch(**batch_cfg, need="contact"), repeat=3, number=1, warmup=1)
     fcl_rate = n_fcl / t_fcl
     print_table(
         f"2. detect_batch, pairs per second ({args.pairs} pairs; python-fcl loop over {n_fcl} prebuilt pairs, collide only)",
         ["query", "microservo", "python-fcl", "ratio", "target"],
-        [["pairs/s", ours_rate, fcl_rate, ours_rate / fcl_rate, ">= 3.0"]],
+        [
+            ["pairs/s, full report", args.pairs / t_batch, fcl_rate, args.pairs / t_batch / fcl_rate, ">= 3.0"],
+            ['pairs/s, need="contact"', args.pairs / t_contact, fcl_rate, args.pairs / t_contact / fcl_rate, ">= 3.0"],
+        ],
     )
     yardstick = yardstick_ms()
     print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {yardstick:.2f} ms (issue 14's rates are for 5 ms)")

@@ -211,10 +211,13 @@ def _params(deltas: np.ndarray) -> dict:
 
 
 @njit(cache=True)
-def _pair(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, scratch, deltas):
-    """One pair: the paper's case and Δs, then exact (or the paper's) contact."""
+def _pair(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, scratch, deltas, contact_only=0):
+    """One pair: the paper's case and Δs, then exact (or the paper's) contact; only the contact if ``contact_only``."""
+    if contact_only:
+        sd, w, p, q, fa, fb = signed_distance(ca, da, 0.5 * dia_a, cb, db, 0.5 * dia_b, scratch, 1)
+        return 0, sd <= 0.0, sd, (math.nan, math.nan, math.nan), w, p, q, fa, fb
     case, lit_contact, lit_xc = paper_case(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, deltas)
-    sd, w, p, q, fa, fb = signed_distance(ca, da, 0.5 * dia_a, cb, db, 0.5 * dia_b, scratch)
+    sd, w, p, q, fa, fb = signed_distance(ca, da, 0.5 * dia_a, cb, db, 0.5 * dia_b, scratch, 0)
     if paper_literal:
         contact = lit_contact
         xc = lit_xc
@@ -251,7 +254,7 @@ def _pair_packed(pa, pb, touch_tol, perp_tol, paper_literal):
 
 
 @njit(cache=True, parallel=True)
-def _batch(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, case, contact, sd, xc, w, p, q, fa, fb, deltas):
+def _batch(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, contact_only, case, contact, sd, xc, w, p, q, fa, fb, deltas):
     n = ca.shape[0]
     chunk = 256
     for c in prange((n + chunk - 1) // chunk):
@@ -269,6 +272,7 @@ def _batch(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, cas
                 paper_literal,
                 scratch,
                 deltas[k],
+                contact_only,
             )
             case[k] = r[0]
             contact[k] = r[1]
@@ -350,6 +354,7 @@ def detect_batch(
     touch_tol_um: float = TOUCH_TOL_UM,
     perp_tol: float = PERP_TOL,
     paper_literal: bool = False,
+    need: str = "report",
 ) -> BatchReport:
     """:func:`detect` for N pairs at once, in parallel over the machine's cores.
 
@@ -361,11 +366,18 @@ def detect_batch(
         Axes, normalised here.
     a_diameters, b_diameters : array_like, shape (N,) or scalar
         Diameters (µm), > 0.
+    need : {'report', 'contact'}, optional
+        ``'contact'``: only ``contact`` is computed, exactly, with certified
+        early exits (a separating direction, or a point inside both bodies)
+        and no penetration depth or paper's case; every other field is NaN
+        (``case`` 0, features -1).
 
     Returns
     -------
     BatchReport
     """
+    if need not in ("report", "contact"):
+        raise ValueError(f"need: expected 'report' or 'contact', got {need!r}")
     touch_tol_um, perp_tol = _check_tols(touch_tol_um, perp_tol)
     args = {
         "a_end_centers": check_vectors(a_end_centers, "a_end_centers"),
@@ -390,10 +402,10 @@ def detect_batch(
             k = int(np.argmin(args[name]))
             raise ValueError(f"{name}: expected numbers > 0, got {args[name][k]} at index {k}")
     full = [np.ascontiguousarray(np.broadcast_to(v, (n,) + v.shape[1:])) for v in args.values()]
-    return _run_batch(*full, touch_tol_um, perp_tol, paper_literal)
+    return _run_batch(*full, touch_tol_um, perp_tol, paper_literal, need == "contact")
 
 
-def _run_batch(ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, paper_literal) -> BatchReport:
+def _run_batch(ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, paper_literal, contact_only=False) -> BatchReport:
     """The compiled batch on validated, contiguous (N, 3) and (N,) arrays."""
     n = ca.shape[0]
     case = np.empty(n, np.int64)
@@ -404,9 +416,15 @@ def _run_batch(ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, paper_liter
     fb = np.empty(n, np.int64)
     deltas = np.empty((n, N_PARAMS))
     _batch(
-        ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, int(bool(paper_literal)),
+        ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, int(bool(paper_literal)), int(contact_only),
         case, contact, sd, xc, w, p, q, fa, fb, deltas,
     )  # fmt: skip
+    if contact_only:
+        # the kernel's bounds and their directions: not a report, so not handed out
+        for arr in (sd, xc, w, p, q, deltas):
+            arr.fill(np.nan)
+        fa.fill(-1)
+        fb.fill(-1)
     return BatchReport(case, contact, sd, xc, w, p, q, deltas, fa, fb)
 
 

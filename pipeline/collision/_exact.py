@@ -755,8 +755,8 @@ def _sphere_newton(w, o, delta, da, ra, db, rb):
 
 
 @njit(cache=True, error_model="numpy")
-def signed_distance(ca, da, ra, cb, db, rb, scratch):
-    """Exact signed distance of two semi-infinite cylinders.
+def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
+    """Exact signed distance of two semi-infinite cylinders, or only its sign.
 
     Parameters
     ----------
@@ -768,6 +768,12 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
         Radii (µm), > 0.
     scratch : ndarray of float64, shape (>= SCRATCH_LEN,)
         Work space, so that the kernel allocates nothing.
+    contact_only : int
+        1: stop as soon as the sign of ``sd`` is certain: apart once a
+        direction of the lune has ``o(w) < 0`` (a separating plane), in contact
+        once a point of both bodies is at hand.  ``sd`` then has the right sign
+        but is only a bound (a lower bound of the distance, an upper bound of
+        the depth), and ``w``, ``p``, ``q`` belong to that bound.
 
     Returns
     -------
@@ -828,18 +834,18 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             best, bw = o, w
 
     ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-    if ok:
+    if ok or (contact_only and best < 0.0):
         return -best, bw, p, q, fa, fb
 
     # fast path: descend along each edge, then inside the lune, from negative starts
     if nn > _PARALLEL_EPS:
         best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
         best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
         if best < 0.0:
             # start from the primal direction q - p when it is a negative one (a
@@ -852,7 +858,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             if o < best and _in_lune(w, da, db):
                 best, bw = o, w
                 ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-                if ok:
+                if ok or (contact_only and best < 0.0):
                     return -best, bw, p, q, fa, fb
 
     # the full search: every critical point of every kind of feature pair, each
@@ -863,17 +869,19 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
     slopes = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
     cos_t = abs(dot(da, db))
     overlap = _overlap_shown(p, q, ca, da, ra, cb, db, rb)
+    if contact_only and overlap:
+        return -best, bw, p, q, fa, fb
     coeffs_b = _rim_axis_coeffs(cb, e1b, e2b, rb, ca, da)  # B's rim around A's axis
     if _rim_relevant(coeffs_b, ra, rb, cos_t, norm(reject(delta, da)), best, overlap):
         best, bw = _rim_vs_axis(cb, e1b, e2b, rb, ca, da, 1.0, coeffs_b, delta, da, ra, db, rb, best, bw, work, roots)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
     coeffs = _rim_axis_coeffs(ca, e1a, e2a, ra, cb, db)  # A's rim around B's axis
     if _rim_relevant(coeffs, rb, ra, cos_t, norm(reject(delta, db)), best, overlap):
         best, bw = _rim_vs_axis(ca, e1a, e2a, ra, cb, db, -1.0, coeffs, delta, da, ra, db, rb, best, bw, work, roots)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
     k0, a1, b1, a2, b2 = coeffs
     # in contact a rim-against-rim candidate is o = |p - q| >= the rims' distance

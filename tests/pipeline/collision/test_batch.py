@@ -5,7 +5,7 @@ import pytest
 
 from pipeline.collision import Cylinder, detect, detect_batch, detect_many
 
-from .reference import pair, random_pairs
+from .reference import pair, random_pairs, touching_pairs
 
 
 def test_batch_equals_scalar_pair_by_pair():
@@ -43,3 +43,29 @@ def test_detect_many_covers_every_pair_on_the_first_cylinders_plane():
         single = detect(cyl[i], cyl[j])
         assert r.case == single.case and r.clearance_um == single.clearance_um
     assert detect_many(cyl[:1]) == {}
+
+
+def test_need_contact_gives_the_full_reports_contact_and_nothing_else():
+    cfg = random_pairs(20_000, seed=23)
+    full = detect_batch(**cfg)
+    quick = detect_batch(**cfg, need="contact")
+    np.testing.assert_array_equal(quick.contact, full.contact)
+    assert 0.1 < quick.contact.mean() < 0.5  # both outcomes are exercised
+    assert np.all(np.isnan(quick.clearance_um)) and np.all(np.isnan(quick.normal)) and np.all(quick.case == 0)
+
+
+def test_need_contact_around_exact_touch():
+    # issue 11's touching pairs: python-fcl's touch is good to ~0.03 µm, so 0.5 µm past it the
+    # parts overlap and 0.5 µm short of it they are apart
+    pairs = touching_pairs(300, seed=41)
+    a_c, a_d, a_dia = (np.array([getattr(p[0], f) for p in pairs]) for f in ("end_center_um", "axis", "diameter_um"))
+    b_c, b_d, b_dia = (np.array([getattr(p[1], f) for p in pairs]) for f in ("end_center_um", "axis", "diameter_um"))
+    toward_a = np.array([p[3] for p in pairs])
+    for shift, expected in ((0.5, True), (-0.5, False)):
+        res = detect_batch(a_c, a_d, a_dia, b_c - shift * toward_a, b_d, b_dia, need="contact")
+        assert np.all(res.contact == expected)
+
+
+def test_need_is_checked():
+    with pytest.raises(ValueError, match="need: expected 'report' or 'contact', got 'depth'"):
+        detect_batch((0, 0, 0), (0, 0, -1), 1000, (0, 0, 10), (0, 0, 1), 1000, need="depth")
