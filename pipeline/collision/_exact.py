@@ -336,7 +336,7 @@ def _rimrim_scan(lo, hi, flo, fhi, dlo, dhi, back, sig, k0, a1, b1, a2, b2, s0, 
         return m + 1
     if flo * dlo < 0.0 and fhi * dhi > 0.0:
         a, b, da_ = lo, hi, dlo
-        for _ in range(50):
+        for _ in range(24):
             mid = 0.5 * (a + b)
             dmid = _rimrim(mid, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[1]
             if (dmid < 0.0) == (da_ < 0.0):
@@ -889,8 +889,10 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
 
     # rim against rim: A's rim point to the nearest (then farthest) point of B's rim;
     # rho_B^2 on A's rim has the coefficients k0..b2
-    # the gap |p - q| moves at most |p'| + |q'| <= ra (1 + rb / rho) per radian of A's rim angle
-    lip = ra * (1.0 + rb / max(_rho_range(coeffs)[0], 1e-12 * rb))
+    # the gap |p - q| moves at most |p'| + |q'| <= ra (1 + rb / rho) per radian of A's rim angle;
+    # where rho < rb / 2 the gap exceeds rb / 2, so rho is taken >= rb / 2 (the rims come close
+    # only where rho is near rb)
+    lip = ra * (1.0 + rb / max(_rho_range(coeffs)[0], 0.5 * rb))
     s0 = -dot(delta, db)
     s1 = ra * dot(e1a, db)
     s2 = ra * dot(e2a, db)
