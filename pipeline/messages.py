@@ -57,6 +57,7 @@ from typing import Annotated, ClassVar
 import numpy as np
 
 from microservo.errors import MessageError
+from pipeline.collision import PARAM_NAMES, CollisionReport
 
 __all__ = [
     "OBJECTS",
@@ -77,8 +78,6 @@ __all__ = [
 
 #: The two objects of every scene: a on the lower platform, b in the gripper.
 OBJECTS = ("a", "b")
-#: The paper's twelve detection parameters Δ1..Δ12, as keys of ``CollisionMessage.params``.
-PARAM_NAMES = tuple(f"delta{k}" for k in range(1, 13))
 
 
 @dataclass(frozen=True)
@@ -388,8 +387,6 @@ class CollisionMessage(Record):
 
         Δ parameters without a value become NaN in ``deltas`` (not reached), as the detector writes them.
         """
-        from pipeline.collision import CollisionReport
-
         if self.status != "ok":
             raise ValueError(f"to_report: expected a message with status 'ok', got status {self.status!r}")
         return CollisionReport(

@@ -50,3 +50,16 @@ def test_the_check_sees_a_late_import(tmp_path):
     module = tmp_path / "m.py"
     module.write_text("def f():\n    from pipeline.messages import PosesMessage\n    import synth_images\n")
     assert _imported_packages(module) == {"pipeline", "synth_images"}
+
+
+def test_the_collision_detector_imports_nothing_of_the_pipeline_around_it():
+    # pipeline.messages records the detector's reports, so the detector must not import the messages (or the loop)
+    found = {}
+    for path in sorted((ROOT / "pipeline" / "collision").rglob("*.py")):
+        tree = ast.parse(path.read_text(), filename=str(path))
+        modules = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.level == 0 and n.module}
+        modules |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+        bad = sorted(m for m in modules if m.startswith("pipeline") and not m.startswith("pipeline.collision"))
+        if bad:
+            found[str(path.relative_to(ROOT))] = bad
+    assert found == {}

@@ -63,7 +63,7 @@ def fcl_pose(center_um: np.ndarray, axis: np.ndarray) -> tuple[np.ndarray, np.nd
 def run(args) -> int:
     import fcl
 
-    from pipeline.bench._timing import median_seconds, print_table
+    from pipeline.bench._timing import median_seconds, print_table, yardstick_ms
     from pipeline.collision import detect, detect_batch
     from pipeline.collision.optimization import detect_optimization
 
@@ -135,13 +135,18 @@ def run(args) -> int:
             fcl.collide(oa, ob, request, fcl.CollisionResult())
 
     t_fcl = median_seconds(fcl_loop, repeat=3, number=1, warmup=0)
-    ours_rate = args.pairs / t_batch
+    t_contact = median_seconds(lambda: detect_batch(**batch_cfg, need="contact"), repeat=3, number=1, warmup=1)
     fcl_rate = n_fcl / t_fcl
     print_table(
         f"2. detect_batch, pairs per second ({args.pairs} pairs; python-fcl loop over {n_fcl} prebuilt pairs, collide only)",
         ["query", "microservo", "python-fcl", "ratio", "target"],
-        [["pairs/s", ours_rate, fcl_rate, ours_rate / fcl_rate, ">= 3.0"]],
+        [
+            ["pairs/s, full report", args.pairs / t_batch, fcl_rate, args.pairs / t_batch / fcl_rate, ">= 3.0"],
+            ['pairs/s, need="contact"', args.pairs / t_contact, fcl_rate, args.pairs / t_contact / fcl_rate, ">= 3.0"],
+        ],
     )
+    yardstick = yardstick_ms()
+    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {yardstick:.2f} ms (issue 14's rates are for 5 ms)")
     print("3. the paper's own figures (Intel i3 3.3 GHz): projection 0.17-0.42 ms, optimisation about 33 ms, SWIFT about 5 ms")
     print(f"   here: projection (detect) {np.median(ours) * 1e3:.4f} ms, optimisation (SLSQP) {np.median(opt) * 1e3:.2f} ms")
     return 0

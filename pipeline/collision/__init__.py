@@ -38,7 +38,7 @@ from microservo._numba_cache import drop_stale_cache
 
 drop_stale_cache(Path(__file__).parent)
 
-from pipeline.collision._detect import (  # noqa: E402  (after the cache check)
+from pipeline.collision._api import (  # noqa: E402  (after the cache check)
     PERP_TOL,
     TOUCH_TOL_UM,
     BatchReport,
@@ -49,6 +49,7 @@ from pipeline.collision._detect import (  # noqa: E402  (after the cache check)
     detect_batch,
     detect_many,
 )
+from pipeline.collision._paper import PARAM_NAMES  # noqa: E402
 
 __all__ = [
     "axis_from_image_angles",
@@ -60,4 +61,5 @@ __all__ = [
     "detect_many",
     "TOUCH_TOL_UM",
     "PERP_TOL",
+    "PARAM_NAMES",
 ]

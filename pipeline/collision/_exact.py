@@ -41,7 +41,7 @@ two bodies, and each kind is found exactly:
   the nearest (and, for deep penetration, the farthest) point of B's rim circle.
 
 Each 1-D critical-point search brackets the sign changes of an analytic
-derivative on a fixed grid and polishes every root with safeguarded Newton
+derivative on a grid (refined where two rims come close) and polishes every root with safeguarded Newton
 steps to ~1e-12 rad; ``o`` is stationary at its critical points, so the
 distance error is quadratic in that residual (far below 1e-9 relative).
 Every candidate ``w`` gives a valid bound, so the minimum over candidates is
@@ -63,7 +63,7 @@ from numba import njit
 
 from pipeline.collision._vec import add, axpy, clamp_disk, cross, dot, norm, perp_basis, reject, scale, sub, unit
 
-__all__ = ["signed_distance", "FEATURE_NAMES"]
+__all__ = ["signed_distance", "FEATURE_NAMES", "SCRATCH_LEN"]
 
 #: Feature codes returned for the witness points.
 FACE, RIM, LATERAL = 0, 1, 2
@@ -84,6 +84,9 @@ _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may
 # is bracketed inside one of them whatever the rounding at the seam.
 _T_MAX = float(np.tan(np.radians(52.5)))
 _T_GRID = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)))  # 15 degree steps of x
+_GRID_MAX = _T_GRID.shape[0]
+#: Length of the work space signed_distance needs: quartic breaks, roots, samples and slopes.
+SCRATCH_LEN = 24 + 48 + 2 * _GRID_MAX
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -288,56 +291,136 @@ def _rimrim(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
 
 
 @njit(cache=True, error_model="numpy")
-def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, f, out, m):
+def _rimrim_root(lo, hi, flo, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """The root of the rim-to-rim derivative bracketed by ``lo``, ``hi`` (values ``flo``, ``fhi``)."""
+    x = lo - flo * (hi - lo) / (fhi - flo)
+    for _ in range(40):
+        fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+        if fx == 0.0:
+            break
+        if (fx < 0.0) == (flo < 0.0):
+            lo, flo = x, fx
+        else:
+            hi = x
+        dfdt = dfx * 2.0 / (1.0 + x * x)
+        xn = x - fx / dfdt if dfdt != 0.0 else 0.5 * (lo + hi)
+        if not (min(lo, hi) < xn < max(lo, hi)):
+            xn = 0.5 * (lo + hi)
+        if abs(xn - x) < _ROOT_TOL:
+            return xn
+        x = xn
+    return x
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _rimrim_gap(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """|p - q| at the rim angle of ``t``: the rim point p and the nearest (farthest) point q of the other rim."""
+    c, sn = _cs(t, back)
+    s = s0 + s1 * c + s2 * sn
+    rho = math.sqrt(max(k0 + a1 * c + b1 * sn + a2 * (c * c - sn * sn) + b2 * 2.0 * sn * c, 0.0))
+    return math.hypot(s, rho - sig * rb)
+
+
+@njit(cache=True, error_model="numpy")
+def _rimrim_scan(lo, hi, flo, fhi, dlo, dhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m):
+    """Append the roots of the rim-to-rim derivative h between two samples (``flo`` != 0).
+
+    A sign change brackets a root.  Two roots can hide between samples of one
+    sign: where |h| falls at ``lo`` and rises at ``hi``, the minimum of |h| (a
+    root of h') is found by bisection; it splits the interval into two
+    brackets when h changes sign there, and is kept as a candidate otherwise
+    (a near-double root).
+    """
+    if flo * fhi < 0.0:
+        out[m] = _rimrim_root(lo, hi, flo, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+        return m + 1
+    if flo * dlo < 0.0 and fhi * dhi > 0.0:
+        a, b, da_ = lo, hi, dlo
+        for _ in range(24):
+            mid = 0.5 * (a + b)
+            dmid = _rimrim(mid, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[1]
+            if (dmid < 0.0) == (da_ < 0.0):
+                a, da_ = mid, dmid
+            else:
+                b = mid
+        mid = 0.5 * (a + b)
+        fm = _rimrim(mid, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[0]
+        if fm * flo < 0.0:
+            out[m] = _rimrim_root(lo, mid, flo, fm, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            out[m + 1] = _rimrim_root(mid, hi, fm, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            return m + 2
+        out[m] = mid
+        return m + 1
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, lip, f, df, out, m):
     """Append the rim-to-rim critical points of one half (as ``t``) to ``out``.
 
-    Sign changes of the derivative on a 15-degree grid are polished with
-    safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2)); where the
-    derivative dips towards zero between samples without changing sign (two
-    nearly merged roots may hide there) the dip is polished and kept too: an
-    extra candidate costs time, never accuracy.
+    The derivative h is sampled on a 15-degree grid of x (``_T_GRID``) and
+    each interval scanned by :func:`_rimrim_scan`; roots are polished with
+    safeguarded Newton steps in ``t`` (dx/dt = 2 / (1 + t^2)).  A small rim
+    near a large one, or nearly coincident rims, pack three or four critical
+    points into a few degrees (nearly antiparallel rims into 1.3): an
+    interval where the gap |p - q| may drop below ``limit`` (a rim-rim
+    candidate in contact has o = |p - q|; ``lip`` bounds the gap's rate in x;
+    a negative ``limit`` turns this off) and below ``ra`` times half a step
+    (farther apart, the rims vary smoothly over an interval) is scanned
+    again in 16 parts.  A grid point where |h| dips below its neighbours is
+    polished and kept too: an extra candidate costs time, never accuracy.
+    ``f`` and ``df`` are work space of length >= ``_GRID_MAX``.
     """
-    n = _T_GRID.shape[0]
+    grid = _T_GRID
+    n = grid.shape[0]
     fmax = 0.0
     for k in range(n):
-        f[k] = _rimrim(_T_GRID[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)[0]
+        f[k], df[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
         fmax = max(fmax, abs(f[k]))
+    half_step = 0.5 * math.radians(210.0 / (n - 1))
+    # rims apart by more than ra times half a step vary smoothly over one interval
+    limit = min(limit, ra * half_step)
+    cap = out.shape[0] - 1
     for k in range(n - 1):
+        if m >= cap:
+            break
         f0 = f[k]
         f1 = f[k + 1]
         if f0 == 0.0:
-            out[m] = _T_GRID[k]
+            out[m] = grid[k]
             m += 1
-        elif f0 * f1 < 0.0:
-            lo, hi, flo = _T_GRID[k], _T_GRID[k + 1], f0
-            x = lo - f0 * (hi - lo) / (f1 - f0)
-            for _ in range(40):
-                fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
-                if fx == 0.0:
+            continue
+        near = limit >= 0.0 and (
+            min(_rimrim_gap(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb),
+                _rimrim_gap(grid[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)) - lip * half_step < limit
+        )
+        if near:
+            th0 = math.atan(grid[k])
+            th1 = math.atan(grid[k + 1])
+            tl, fl, dl = grid[k], f0, df[k]
+            for j in range(1, 17):
+                tr = grid[k + 1] if j == 16 else math.tan(th0 + (th1 - th0) * j / 16.0)
+                fr, dr = _rimrim(tr, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+                if m >= cap:
                     break
-                if (fx < 0.0) == (flo < 0.0):
-                    lo, flo = x, fx
+                if fl == 0.0:
+                    out[m] = tl
+                    m += 1
                 else:
-                    hi = x
-                dfdt = dfx * 2.0 / (1.0 + x * x)
-                xn = x - fx / dfdt if dfdt != 0.0 else 0.5 * (lo + hi)
-                if not (min(lo, hi) < xn < max(lo, hi)):
-                    xn = 0.5 * (lo + hi)
-                if abs(xn - x) < _ROOT_TOL:
-                    x = xn
-                    break
-                x = xn
-            out[m] = x
-            m += 1
-        elif 0 < k and abs(f0) < _DIP_REL * fmax and abs(f0) < abs(f[k - 1]) and abs(f0) < abs(f1) and f[k - 1] * f0 > 0.0:
-            x = _T_GRID[k]
+                    m = _rimrim_scan(tl, tr, fl, fr, dl, dr, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m)
+                tl, fl, dl = tr, fr, dr
+            continue
+        m0 = m
+        m = _rimrim_scan(grid[k], grid[k + 1], f0, f1, df[k], df[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m)
+        if m == m0 and 0 < k and abs(f0) < _DIP_REL * fmax and abs(f0) < abs(f[k - 1]) and abs(f0) < abs(f1) and f[k - 1] * f0 > 0.0:
+            x = grid[k]
             for _ in range(6):
                 fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
                 dfdt = dfx * 2.0 / (1.0 + x * x)
                 if dfdt == 0.0:
                     break
                 xn = x - fx / dfdt
-                if not (_T_GRID[k - 1] < xn < _T_GRID[k + 1]):
+                if not (grid[k - 1] < xn < grid[k + 1]):
                     break
                 x = xn
             out[m] = x
@@ -672,8 +755,8 @@ def _sphere_newton(w, o, delta, da, ra, db, rb):
 
 
 @njit(cache=True, error_model="numpy")
-def signed_distance(ca, da, ra, cb, db, rb, scratch):
-    """Exact signed distance of two semi-infinite cylinders.
+def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
+    """Exact signed distance of two semi-infinite cylinders, or only its sign.
 
     Parameters
     ----------
@@ -683,8 +766,14 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
         Unit axes, from the end disk into the body.
     ra, rb : float
         Radii (µm), > 0.
-    scratch : ndarray of float64, shape (>= 48,)
+    scratch : ndarray of float64, shape (>= SCRATCH_LEN,)
         Work space, so that the kernel allocates nothing.
+    contact_only : int
+        1: stop as soon as the sign of ``sd`` is certain: apart once a
+        direction of the lune has ``o(w) < 0`` (a separating plane), in contact
+        once a point of both bodies is at hand.  ``sd`` then has the right sign
+        but is only a bound (a lower bound of the distance, an upper bound of
+        the depth), and ``w``, ``p``, ``q`` belong to that bound.
 
     Returns
     -------
@@ -745,18 +834,18 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             best, bw = o, w
 
     ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-    if ok:
+    if ok or (contact_only and best < 0.0):
         return -best, bw, p, q, fa, fb
 
     # fast path: descend along each edge, then inside the lune, from negative starts
     if nn > _PARALLEL_EPS:
         best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
         best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
         if best < 0.0:
             # start from the primal direction q - p when it is a negative one (a
@@ -769,26 +858,30 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             if o < best and _in_lune(w, da, db):
                 best, bw = o, w
                 ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-                if ok:
+                if ok or (contact_only and best < 0.0):
                     return -best, bw, p, q, fa, fb
 
     # the full search: every critical point of every kind of feature pair, each
     # family skipped when a bound shows it cannot beat the best (see _rim_relevant)
     work = scratch[:24]
-    roots = scratch[24:48]
+    roots = scratch[24:72]
+    samples = scratch[72 : 72 + _GRID_MAX]
+    slopes = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
     cos_t = abs(dot(da, db))
     overlap = _overlap_shown(p, q, ca, da, ra, cb, db, rb)
+    if contact_only and overlap:
+        return -best, bw, p, q, fa, fb
     coeffs_b = _rim_axis_coeffs(cb, e1b, e2b, rb, ca, da)  # B's rim around A's axis
     if _rim_relevant(coeffs_b, ra, rb, cos_t, norm(reject(delta, da)), best, overlap):
         best, bw = _rim_vs_axis(cb, e1b, e2b, rb, ca, da, 1.0, coeffs_b, delta, da, ra, db, rb, best, bw, work, roots)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
     coeffs = _rim_axis_coeffs(ca, e1a, e2a, ra, cb, db)  # A's rim around B's axis
     if _rim_relevant(coeffs, rb, ra, cos_t, norm(reject(delta, db)), best, overlap):
         best, bw = _rim_vs_axis(ca, e1a, e2a, ra, cb, db, -1.0, coeffs, delta, da, ra, db, rb, best, bw, work, roots)
         ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok:
+        if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
     k0, a1, b1, a2, b2 = coeffs
     # in contact a rim-against-rim candidate is o = |p - q| >= the rims' distance
@@ -796,6 +889,10 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
 
     # rim against rim: A's rim point to the nearest (then farthest) point of B's rim;
     # rho_B^2 on A's rim has the coefficients k0..b2
+    # the gap |p - q| moves at most |p'| + |q'| <= ra (1 + rb / rho) per radian of A's rim angle;
+    # where rho < rb / 2 the gap exceeds rb / 2, so rho is taken >= rb / 2 (the rims come close
+    # only where rho is near rb)
+    lip = ra * (1.0 + rb / max(_rho_range(coeffs)[0], 0.5 * rb))
     s0 = -dot(delta, db)
     s1 = ra * dot(e1a, db)
     s2 = ra * dot(e2a, db)
@@ -805,7 +902,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
             # apart (best < 0), the nearest branch completes the candidates
             break
         for back in (False, True):
-            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, work, roots, 0)
+            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, best, lip, samples, slopes, roots, 0)
             for k in range(m):
                 c, sn = _cs(roots[k], back)
                 p = axpy(ra * c, e1a, axpy(ra * sn, e2a, ca))
@@ -813,17 +910,20 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch):
                 uu = norm(u)
                 if uu == 0.0:
                     continue
-                q = axpy(sig * rb / uu, u, cb)
-                d = sub(q, p)
-                dd = norm(d)
-                if dd == 0.0:
-                    continue
-                for sgn in (1.0, -1.0):
-                    w = scale(d, sgn / dd)
-                    if _in_lune(w, da, db):
-                        o = _o(w, delta, da, ra, db, rb)
-                        if o < best:
-                            best, bw = o, w
+                # at a critical point q - p is normal to both rims, so parallel to the
+                # cross product of their tangents: a direction that stays sharp when the
+                # rims touch (q - p vanishes) and q - p itself is rounding noise
+                t_a = axpy(-sn, e1a, scale(e2a, c))
+                for d in (sub(axpy(sig * rb / uu, u, cb), p), cross(t_a, cross(db, u))):
+                    dd = norm(d)
+                    if dd == 0.0:
+                        continue
+                    for sgn in (1.0, -1.0):
+                        w = scale(d, sgn / dd)
+                        if _in_lune(w, da, db):
+                            o = _o(w, delta, da, ra, db, rb)
+                            if o < best:
+                                best, bw = o, w
 
     p, q, fa, fb = _witness(bw, ca, da, ra, cb, db, rb)
     return -best, bw, p, q, fa, fb

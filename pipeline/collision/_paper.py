@@ -39,9 +39,11 @@ from numba import njit
 
 from pipeline.collision._vec import axpy, cross, dot, norm, perp_basis, reject, scale, sub, unit
 
-__all__ = ["paper_case", "N_PARAMS"]
+__all__ = ["paper_case", "N_PARAMS", "PARAM_NAMES"]
 
 N_PARAMS = 12
+#: The paper's twelve detection parameters Δ1..Δ12 by name (``CollisionReport.params``, ``CollisionMessage.params``).
+PARAM_NAMES = tuple(f"delta{k}" for k in range(1, N_PARAMS + 1))
 _NAN = math.nan
 
 
