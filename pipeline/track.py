@@ -116,7 +116,9 @@ class TrackConfig:
         jerk (µm/s³, 1/s³) of a slow move (a few hundred µm in 1-2 s).
     fast_jerk_um_s3, fast_axis_jerk_per_s3 : float
         The same for the IMM's second constant-acceleration model: a fast
-        stage manoeuvre (a few hundred µm in half a second).
+        stage manoeuvre (a few hundred µm in half a second, whose minimum-jerk
+        profile peaks at ``60 D / T³`` = 1.4e5-2.9e5 µm/s³; at 1e5 the gate
+        rejected good frames of the sample scenario's 560 µm in 0.5 s at 20 fps).
     switch_probability : float
         The IMM's probability of leaving a model between two steps (spread over the others).
     driven : str
@@ -149,7 +151,7 @@ class TrackConfig:
     axis_accel_per_s2: float = 5e-4
     jerk_um_s3: float = 3000.0
     axis_jerk_per_s3: float = 0.3
-    fast_jerk_um_s3: float = 1e5
+    fast_jerk_um_s3: float = 3e5
     fast_axis_jerk_per_s3: float = 10.0
     switch_probability: float = 0.005
     driven: str = "none"

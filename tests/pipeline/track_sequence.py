@@ -55,8 +55,8 @@ def _sequence(rng):
 
 def run(driven: str) -> dict[str, np.ndarray]:
     """Every step's filtered and smoothed (end centre, velocity, axis, axis rate, cov) of a and b, and their statuses."""
-    # the defaults of ccf190b, where the reference was recorded (accel_um_s2 is 1.0 since)
-    track = TrackStage(keep_history=True, driven=driven, stage_lag_s=0.05, accel_um_s2=5.0)
+    # the defaults of ccf190b, where the reference was recorded (the IMM's noise defaults changed since)
+    track = TrackStage(keep_history=True, driven=driven, stage_lag_s=0.05, accel_um_s2=5.0, fast_jerk_um_s3=1e5)
     filtered = []
     previous: dict = {}
     for k, (objects, commanded, recorded) in enumerate(_sequence(np.random.default_rng(14))):
