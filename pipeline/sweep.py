@@ -261,7 +261,8 @@ def _wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return centre - half, centre + half
+    # at k = 0 and k = n the bounds are exactly 0 and 1 (the formula's rounding would leave them 1e-16 outside p)
+    return (centre - half if k > 0 else 0.0), (centre + half if k < n else 1.0)
 
 
 def write_report(out_dir: Path, rows: Sequence[dict], modes: Sequence[str], title: str, a_center_um, a_diameter_um: float) -> list[str]:

@@ -16,7 +16,7 @@ from mcap.reader import make_reader
 from scipy import stats
 
 from pipeline import SCENARIOS_DIR
-from pipeline.sweep import parse_vary, run_columns, run_sample, sample_table, set_field, write_runs_csv
+from pipeline.sweep import _wilson, parse_vary, run_columns, run_sample, sample_table, set_field, write_runs_csv
 
 ROOT = Path(__file__).resolve().parents[2]
 EXPERIMENT = SCENARIOS_DIR / "paper-experiment.toml"
@@ -200,3 +200,15 @@ def test_a_rendered_sweep_runs_the_whole_loop(ray_cluster, run_cli, tmp_path):
     with open(tmp_path / "s" / "logs" / "1-detach.mcap", "rb") as f:  # images and features: the vision stages ran
         topics = {channel.topic for _, channel, _ in make_reader(f).iter_messages()}
     assert {"/cam_i/image", "/cam_i/features", "/pose/raw", "/control"} <= topics
+
+
+@pytest.mark.parametrize("k, n", [(0, 100), (100, 100), (300, 300), (1000, 1000), (37, 100)])
+def test_the_success_rate_interval_holds_the_rate(k, n):
+    # every run converged (or none did) is the usual sweep outcome: the interval must contain the rate itself (the
+    # report's error bars are rate - lo and hi - rate, which matplotlib refuses when negative)
+    lo, hi = _wilson(k, n)
+    assert 0.0 <= lo <= k / n <= hi <= 1.0
+    if k == n:
+        assert hi == 1.0
+    if k == 0:
+        assert lo == 0.0
