@@ -108,7 +108,7 @@ def run(args) -> int:
     us = 1e6
     rows = []
     for label, mine, theirs, target in (
-        ("detect (all pairs)", ours, peer, "<= 1.0"),
+        ("detect (all pairs)", ours, peer, "<= 0.5"),
         ("detect, pairs apart", ours[~contact], peer[~contact], ""),
         ("detect, pairs in contact", ours[contact], peer[contact], ""),
         ("detect vs SLSQP (39)-(40)", ours[: args.optimization], opt, ""),
