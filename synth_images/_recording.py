@@ -27,7 +27,7 @@ from tqdm import tqdm
 
 from calibration import save_calibration
 from microservo import __version__
-from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, TRUTH_COLUMNS
+from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS, TRUTH_COLUMNS
 from synth_images._render import CAMERAS, render_pair
 from synth_images._scenario import Scenario
 
@@ -38,10 +38,6 @@ TRUTH_VIEWS_HEADER = [
     "limb_left_a", "limb_left_b", "limb_left_c", "limb_right_a", "limb_right_b", "limb_right_c",
     "sigma_px", "in_view", "end_in_view", "end_blocked_by", "blocked_by", "visible_fraction",
 ]
-#: zlib level 1, run-length matching, every row filtered against the one above: lossless like any PNG, about 3x
-#: faster to write than level 3 with the default adaptive filters and 12-15 % smaller (docs/speed.md)
-_PNG_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
-               cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
 
 
 def _num(x) -> str:
@@ -110,7 +106,7 @@ def write_recording(scenario: Scenario, out_dir, *, force: bool = False, progres
 
     stage = scenario.trajectory.record_stage
     output = scenario.output
-    params = [cv2.IMWRITE_JPEG_QUALITY, output.jpeg_quality] if output.format == "jpeg" else _PNG_PARAMS
+    params = [cv2.IMWRITE_JPEG_QUALITY, output.jpeg_quality] if output.format == "jpeg" else list(PNG_WRITE_PARAMS)
     times = run.frame_times_ns()
     digits = max(6, len(str(run.n_frames - 1)))
     with (

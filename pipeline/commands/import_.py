@@ -20,7 +20,6 @@ with the count, and 2 when no frame could be written.
 from __future__ import annotations
 
 HELP = "write any frame source (image folders, TIFF stacks, videos, ROS 2 bags, MCAP) as a native recording folder"
-_PNG_LEVEL = 3  # zlib level: about 2x faster than the default 6 for a few percent more bytes (as the renderer writes)
 
 
 def add_arguments(parser) -> None:
@@ -43,9 +42,9 @@ def run(args) -> int:
     from calibration import save_calibration
     from microservo import __version__
     from microservo.errors import SourceError
+    from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS
     from pipeline.commands._sources import given_diameters, nothing_usable, open_source_of
     from pipeline.commands.process import print_problems
-    from pipeline.recording import FRAMES_COLUMNS, STAGE_COLUMNS
 
     out = Path(args.out)
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not args.force)):
@@ -70,7 +69,7 @@ def run(args) -> int:
                 for name, image, png in zip(names, (frame.image_i, frame.image_j), (frame.png_i, frame.png_j)):
                     if png is not None:
                         (out / name).write_bytes(png)
-                    elif not cv2.imwrite(str(out / name), image, [cv2.IMWRITE_PNG_COMPRESSION, _PNG_LEVEL]):
+                    elif not cv2.imwrite(str(out / name), image, list(PNG_WRITE_PARAMS)):
                         raise OSError(f"{out / name}: could not be written")
                 stage = [repr(float(c)) for c in frame.stage_um] if description.has_stage else []
                 rows.writerow([frame.t_ns, *names, *stage])

@@ -73,8 +73,11 @@ def test_a_complete_log_is_copied_whole(full_log, tmp_path):
 def test_the_command(run_cli, full_log, tmp_path):
     path, _ = full_log
     data = path.read_bytes()
+    with open(path, "rb") as f:  # the middle chunk, by mcap's own index: the cut lands inside a chunk record
+        chunks = sorted(SeekingReader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    middle = chunks[len(chunks) // 2]
     cut = tmp_path / "killed.mcap"
-    cut.write_bytes(data[: len(data) // 2])
+    cut.write_bytes(data[: middle.chunk_start_offset + middle.chunk_length // 2])
     code, out, err = run_cli("replay", cut)
     assert code == 0 and "`microservo recover" in out and "--out FIXED.mcap` writes it as a complete, indexed log" in out
     code, out, err = run_cli("recover", cut, "--out", tmp_path / "fixed.mcap")
