@@ -75,14 +75,20 @@ class TiffPages:
             raise SourceError(f"{label}: a TIFF file without an image")
         ome = _ome_pixels(self._tif)
         ij = self._tif.imagej_metadata or {}
-        layers = (int(ome.get("SizeC", 1)) * int(ome.get("SizeZ", 1))) if ome is not None else int(ij.get("channels", 1)) * int(ij.get("slices", 1))
+        if ome is not None:
+            layers = int(ome.get("SizeC", 1)) * int(ome.get("SizeZ", 1))
+        else:
+            # a stack of one dimension is one image per page, whatever it is called (tifffile names a plain 3-D
+            # stack's pages `channels`, ImageJ `slices`); channels and focal planes are layers beside `frames`
+            c, z, t = (int(ij.get(key, 1)) for key in ("channels", "slices", "frames"))
+            layers = c * z if t > 1 or (c > 1 and z > 1) else 1
         if layers > 1:
             self._tif.close()
             raise SourceError(f"{label}: a hyperstack with {layers} channels x focal planes per time point; expected one image per frame")
         if isinstance(ij.get("images"), int) and ij["images"] > len(self._pages):  # ImageJ's files over 4 GB: one page, then raw data
             self._tif.close()
-            raise SourceError(f"{label}: an ImageJ stack of {ij['images']} images in {len(self._pages)} page(s) (written without a page per "
-                              "image, as ImageJ does above 4 GB): not read; save it as an image sequence or an OME-TIFF")
+            raise SourceError(f"{label}: an ImageJ stack of {ij['images']} images in {len(self._pages)} page(s): cut short, or written "
+                              "without a page per image as ImageJ does above 4 GB; not read (save it as an image sequence or an OME-TIFF)")
         self.count = len(self._pages)
         self.times_ns, self.time_base = self._times(ome, ij)
         mm = self._page_metadata(0) or {}

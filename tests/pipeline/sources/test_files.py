@@ -87,6 +87,22 @@ def test_a_tiff_that_is_not_one_image_per_page_is_refused(tmp_path, rendered):
     tifffile.imwrite(tmp_path / "hyper.tif", np.stack([pages] * 2, axis=1), imagej=True, metadata={"axes": "TCYX"})
     with pytest.raises(SourceError, match="a hyperstack with 2 channels x focal planes per time point"):
         FilesSource(tmp_path, "hyper.tif", "hyper.tif", fps=1.0)
+    tifffile.imwrite(tmp_path / "zt.tif", np.stack([pages] * 2, axis=1), imagej=True, metadata={"axes": "TZYX"})
+    with pytest.raises(SourceError, match="a hyperstack with 2 channels x focal planes per time point"):
+        FilesSource(tmp_path, "zt.tif", "zt.tif", fps=1.0)
+
+
+def test_a_plain_imagej_stack_is_one_frame_per_page(tmp_path, rendered):
+    # tifffile writes a 3-D stack without axes as `channels` (ImageJ itself as `slices`): with no `frames` beside them
+    # they are the frames of a time series, as a camera program that knows no axes saves one
+    for cam in ("i", "j"):
+        tifffile.imwrite(tmp_path / f"{cam}.tif", np.stack(rendered.images[cam]), imagej=True, metadata={"finterval": 0.05})
+    description = tifffile.TiffFile(tmp_path / "i.tif").pages[0].description
+    assert "channels=8" in description and "frames" not in description
+    with open_source(tmp_path, cam_i="i.tif", cam_j="j.tif") as source:
+        frames = list(source.frames())
+    assert [f.t_ns for f in frames] == [k * 50_000_000 for k in range(8)]
+    assert np.array_equal(frames[6].image_j, rendered.images["j"][6])
 
 
 def test_colour_and_bayer_tiffs(tmp_path, rendered):
