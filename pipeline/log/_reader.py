@@ -507,6 +507,10 @@ class _Scan:
                 try:
                     records = _parse(opcode, body)
                 except (McapError, zstandard.ZstdError, struct.error, ValueError, UnicodeDecodeError, EOFError) as exc:
+                    if isinstance(exc, EOFError) and offset + 9 + length == size:
+                        # the file's last record, being written when it ended: a length inside it not yet filled in
+                        self.reason = f"{name} record at byte {offset} (the last) holds a length that runs past the end of the file"
+                        return
                     self.damaged.append(f"{self.path}: {name} record at byte {offset} is damaged and was skipped: "
                                         f"{exc or type(exc).__name__}")
                     records = []
