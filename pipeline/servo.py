@@ -493,9 +493,10 @@ def load_servo_scenario(path, table: dict | None = None) -> tuple[ServoScenario,
         duration_s=render.run.duration_s,
         control=control,
         # b's filter knows every command and the stage's lag: its prediction follows the pushes; what the
-        # commands do not explain is the stage's velocity disturbance (white, per step: an acceleration of it / dt)
+        # commands do not explain is the stage's velocity disturbance (white, per step: an acceleration of it / dt).
+        # a stands on the platform, which the servo never moves: its filter is the fixed model
         track=dataclasses.replace(
-            track_defaults, dt_s=dt_s, max_coast_steps=hold_steps, driven="command",
+            track_defaults, dt_s=dt_s, max_coast_steps=hold_steps, driven="command", a_fixed=True,
             driven_accel_um_s2=max(track_defaults.driven_accel_um_s2, disturbance / dt_s),
         ),
         limits=limits,

@@ -41,6 +41,13 @@ where every coordinate the input drives follows the stage's first-order lag
   for it).  The axis, which the columns do not give, comes from the images
   alone (the IMM below, run beside it).
 
+**A part that nothing moves** (a in ``servo``, ``a_fixed``: the platform
+is never commanded): a :class:`~filterpy.kalman.KalmanFilter` on
+:math:`s = (p, d)` with :math:`s_{k+1} = s_k + w_k`, a random walk of
+``fixed_drift_um`` (and ``fixed_axis_drift``) per square root of a second
+(:func:`fixed_model`).  Every frame adds to the average, and while b hides
+a's end in both views the track keeps a where it was instead of losing it.
+
 **From images alone** (a, and b without an input): filterpy's
 :class:`~filterpy.kalman.IMMEstimator` on the state
 :math:`(p, \dot p, \ddot p, d, \dot d, \ddot d)` of a constant-velocity
@@ -65,8 +72,12 @@ itself, so ``axis_floor`` is added there to keep :math:`S` invertible.
 
 **Smoothing** (:func:`smooth`, offline), over each stretch from one
 (re)start of the track to the next, through the steps without a
-measurement.  The driven filter: the Rauch-Tung-Striebel backward pass with
-the input, :math:`x^s_k = x_k + C_k (x^s_{k+1} - F x_k - B u_{k+1})`.  The
+measurement.  The driven and the fixed filter: the Rauch-Tung-Striebel
+backward pass with the input, :math:`x^s_k = x_k + C_k (x^s_{k+1} - F x_k -
+B u_{k+1})`; with recorded stage positions, over a forward pass run again
+with the position error's variance that the whole recording shows (the
+first 10 frames were filtered with ``stage_noise_um``: kept, it let those
+frames' estimates be their raw measurements).  The
 IMM: a two-filter smoother, the forward IMM's estimate fused with the prior
 of the same IMM run backwards over the reversed stretch (:func:`_fuse`;
 for one linear model this equals the RTS smoother).  The alternatives were
@@ -94,7 +105,8 @@ from microservo._validation import check_array, check_positive
 from pipeline.messages import ObjectPose, PosesMessage
 from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis
 
-__all__ = ["DRIVEN", "TrackConfig", "TrackParams", "TrackEstimate", "Tracker", "TrackStage", "smooth", "driven_model", "imm_models"]
+__all__ = ["DRIVEN", "TrackConfig", "TrackParams", "TrackEstimate", "Tracker", "TrackStage", "smooth", "driven_model", "fixed_model",
+           "imm_models"]
 
 #: What drives b's filter: nothing (images alone: the IMM), the stage's commands (servo), the recorded stage positions.
 DRIVEN = ("none", "command", "stage_position")
@@ -121,6 +133,13 @@ class TrackConfig:
         rejected good frames of the sample scenario's 560 µm in 0.5 s at 20 fps).
     switch_probability : float
         The IMM's probability of leaving a model between two steps (spread over the others).
+    a_fixed : bool
+        a stands on a platform that nothing moves (``servo``): a's filter is
+        the fixed model (a constant pose with a slow drift) instead of the IMM,
+        and it coasts through missing measurements without losing a.
+    fixed_drift_um, fixed_axis_drift : float
+        The fixed model's drift: standard deviation of the random walk of the
+        end centre (µm) and of the axis (1) after one second.
     driven : str
         What drives b's filter (:data:`DRIVEN`); a is never driven.
     stage_lag_s : float
@@ -154,6 +173,9 @@ class TrackConfig:
     fast_jerk_um_s3: float = 3e5
     fast_axis_jerk_per_s3: float = 10.0
     switch_probability: float = 0.005
+    a_fixed: bool = False
+    fixed_drift_um: float = 0.001
+    fixed_axis_drift: float = 1e-7
     driven: str = "none"
     stage_lag_s: float = 0.02
     driven_accel_um_s2: float = 5.0
@@ -170,8 +192,8 @@ class TrackConfig:
 
     def __post_init__(self):
         for name in ("dt_s", "accel_um_s2", "axis_accel_per_s2", "jerk_um_s3", "axis_jerk_per_s3", "fast_jerk_um_s3",
-                     "fast_axis_jerk_per_s3", "driven_accel_um_s2", "driven_axis_accel_per_s2", "stage_noise_um", "axis_floor",
-                     "start_velocity_std_um_s", "start_accel_std_um_s2", "start_axis_rate_std_per_s",
+                     "fast_axis_jerk_per_s3", "fixed_drift_um", "fixed_axis_drift", "driven_accel_um_s2", "driven_axis_accel_per_s2",
+                     "stage_noise_um", "axis_floor", "start_velocity_std_um_s", "start_accel_std_um_s2", "start_axis_rate_std_per_s",
                      "start_axis_accel_std_per_s2"):
             check_positive(getattr(self, name), name)
         if not self.stage_lag_s >= 0:
@@ -304,11 +326,11 @@ class _Layout:
         """
         measured, t = self.measure(x, None if stage is None else stage[0])
         center = measured[:3]
-        velocity = stage[1].copy() if self.jitter is not None else x[self.v]
+        velocity = stage[1].copy() if self.jitter is not None else x[self.v] if len(self.v) else np.zeros(3)
         if self.tilt:
             axis, rate = measured[3:], t[3:, self.d] @ x[self.dv]
         else:
-            axis, rate = x[self.d] / np.linalg.norm(x[self.d]), x[self.dv]
+            axis, rate = x[self.d] / np.linalg.norm(x[self.d]), x[self.dv] if len(self.dv) else np.zeros(3)
         return center, velocity, axis, rate, self.project(t, p)
 
 
@@ -316,6 +338,8 @@ class _Layout:
 _COMMAND_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(6, 8), np.arange(8, 10), 10, tilt=True)
 #: (offset, jitter, d, d'): b at the recorded stage position plus a constant offset and the position's error
 _STAGE_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(6, 9), np.arange(9, 12), 12, jitter=np.arange(3, 6))
+#: (p, d): a part that nothing moves (its rates are zero)
+_FIXED_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(3, 6), np.arange(0), 6)
 #: (p, p', p'', d, d', d''): the IMM
 _IMM_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(9, 12), np.arange(12, 15), 18)
 
@@ -388,6 +412,17 @@ def driven_model(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarra
     raise ValueError(f"driven_model: expected a driven configuration, got driven={config.driven!r}")
 
 
+def fixed_model(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(F, B, Q)`` of the fixed model: state (p, d) (6), no input, each a random walk of its drift per second.
+
+    :math:`s_{k+1} = s_k + w_k`, :math:`w_k` white with variances
+    ``fixed_drift_um² dt`` and ``fixed_axis_drift² dt``.
+    """
+    dt = config.dt_s
+    q = np.diag([config.fixed_drift_um**2 * dt] * 3 + [config.fixed_axis_drift**2 * dt] * 3)
+    return np.eye(6), np.zeros((6, 0)), q
+
+
 def imm_models(config: TrackConfig) -> list[tuple[np.ndarray, np.ndarray]]:
     """``[(F, Q)]`` of the IMM's models, state (p, p', p'', d, d', d'') (18).
 
@@ -411,21 +446,30 @@ def imm_models(config: TrackConfig) -> list[tuple[np.ndarray, np.ndarray]]:
 
 
 class Tracker:
-    """One object's filter: driven by an input (``driven``) or the IMM from images alone.
+    """One object's filter: driven by an input (``driven``), the fixed model (``fixed``) or the IMM from images alone.
 
     Call :meth:`step` once per frame with the measurement or ``None`` (and,
     when driven, the input that moved the object since the previous frame).
     With ``keep_history`` it keeps what :func:`smooth` needs (an offline
-    run); a closed loop does not.
+    run); a closed loop does not.  A fixed track is never ``lost``: without
+    measurements it stays where the part was.
     """
 
-    def __init__(self, config: TrackConfig | None = None, *, driven: bool = False, keep_history: bool = True):
+    def __init__(self, config: TrackConfig | None = None, *, driven: bool = False, fixed: bool = False, keep_history: bool = True,
+                 jitter_var_um2: float | None = None):
         self.config = config or TrackConfig()
+        self._pinned_jitter_var = jitter_var_um2
         self.driven = driven and self.config.driven != "none"
+        self.fixed = fixed and not self.driven
+        self.imm = not (self.driven or self.fixed)
         self.keep_history = keep_history
         if self.driven:
             self.layout = _COMMAND_LAYOUT if self.config.driven == "command" else _STAGE_LAYOUT
             f, self._b, q = driven_model(self.config)
+            self.models = [(f, q)]
+        elif self.fixed:
+            self.layout = _FIXED_LAYOUT
+            f, self._b, q = fixed_model(self.config)
             self.models = [(f, q)]
         else:
             self.layout = _IMM_LAYOUT
@@ -437,9 +481,11 @@ class Tracker:
         self._rejections = 0
         self._coast = 0
         # the recorded stage (stage_position): this frame's position and velocity, and the spread of
-        # (measured end centre - stage position): count, mean, sum of squared deviations, measurement variance
+        # (measured end centre - stage position): this stretch's count and mean (the offset is constant only
+        # between two starts of the track), then over all stretches the sum of squared deviations from their
+        # means, its degrees of freedom, the count and the sum of the measurement variance
         self._stage = (np.zeros(3), np.zeros(3))
-        self._spread = [0, np.zeros(3), np.zeros(3), 0.0]
+        self._spread = [0, np.zeros(3), np.zeros(3), 0, 0, 0.0]
         #: after each step: the filtered (x, P), the input's effect B u that led to it, the measurement (z, R)
         #: it was given (None without one), the recorded stage (position, velocity) and the Q it was predicted with
         self.history: list[tuple] = []
@@ -448,21 +494,26 @@ class Tracker:
 
     # -- the filters ---------------------------------------------------------------------------------------------
 
-    def _jitter_var(self) -> float:
-        """The recorded stage position's error variance: what (end centre - stage position) spreads beyond the
-        measurement, once 10 frames show it; ``stage_noise_um`` squared before (at least 1e-6 µm²)."""
-        n, _, m2, r_sum = self._spread
-        if n < 10:
+    @property
+    def jitter_var_um2(self) -> float:
+        """The recorded stage position's error variance (µm²) as the tracker now takes it: what (end centre - stage
+        position) spreads about its mean beyond the measurement, once 10 frames show it (the spread of each
+        stretch between two starts about its own mean: a restart may be a new offset); ``stage_noise_um`` squared
+        before (at least 1e-6 µm²); the ``jitter_var_um2`` the tracker was built with, if any (the smoother's)."""
+        if self._pinned_jitter_var is not None:
+            return self._pinned_jitter_var
+        _, _, m2, dof, count, r_sum = self._spread
+        if dof < 9:
             return self.config.stage_noise_um**2
-        return max(float(np.mean(m2)) / (n - 1) - r_sum / n, 1e-6)
+        return max(float(np.mean(m2)) / dof - r_sum / count, 1e-6)
 
     def _observe_spread(self, z: np.ndarray, r: np.ndarray) -> None:
-        n, mean, m2, r_sum = self._spread
+        n, mean, m2, dof, count, r_sum = self._spread
         e = z[:3] - self._stage[0]
         n += 1
         delta = e - mean
         mean = mean + delta / n
-        self._spread = [n, mean, m2 + delta * (e - mean), r_sum + float(np.trace(r[:3, :3])) / 3]
+        self._spread = [n, mean, m2 + delta * (e - mean), dof + (n > 1), count + 1, r_sum + float(np.trace(r[:3, :3])) / 3]
 
     def _start(self, z: np.ndarray, r: np.ndarray) -> bool:
         """(Re)start from a measurement; False when the driven filter's tilts cannot hold its axis (pointing down)."""
@@ -472,8 +523,10 @@ class Tracker:
         x0[lay.p] = z[:3]
         p0[np.ix_(lay.p, lay.p)] = r[:3, :3]
         if lay.jitter is not None:
-            # the offset from this frame (its error: the measurement's and the stage's), the stage's error unknown
-            var = self._jitter_var() * np.eye(3)
+            # the offset from this frame (its error: the measurement's and the stage's), the stage's error unknown;
+            # the spread about a new offset starts again
+            self._spread[:2] = [0, np.zeros(3)]
+            var = self.jitter_var_um2 * np.eye(3)
             x0[lay.p] = z[:3] - self._stage[0]
             p0[np.ix_(lay.p, lay.p)] = r[:3, :3] + var
             p0[np.ix_(lay.jitter, lay.jitter)] = var
@@ -489,7 +542,7 @@ class Tracker:
             p0[np.ix_(lay.d, lay.d)] = r[3:, 3:]
         p0[lay.v, lay.v] = self.config.start_velocity_std_um_s**2
         p0[lay.dv, lay.dv] = self.config.start_axis_rate_std_per_s**2
-        if self.driven:
+        if not self.imm:
             kf = _KalmanFilter(dim_x=self._dim, dim_z=6, dim_u=self._b.shape[1])
             (kf.F, q), kf.B = self.models[0], self._b
             kf.Q = q.copy()
@@ -508,14 +561,14 @@ class Tracker:
         return True
 
     def _filters(self) -> list[KalmanFilter]:
-        return [self._filter] if self.driven else self._filter.filters
+        return self._filter.filters if self.imm else [self._filter]
 
     def _predict(self, u: np.ndarray | None) -> np.ndarray:
         """Predict one step; returns the input's effect ``B u`` (zeros without one)."""
-        if self.driven:
+        if not self.imm:
             if self.layout.jitter is not None:
                 j = self.layout.jitter
-                self._filter.Q[j, j] = self._jitter_var()
+                self._filter.Q[j, j] = self.jitter_var_um2
                 self._filter.predict()
                 return np.zeros(self._dim)
             u = np.zeros(self._b.shape[1]) if u is None else u
@@ -537,7 +590,7 @@ class Tracker:
     def _update(self, z: np.ndarray, r: np.ndarray, linearised: tuple[np.ndarray, np.ndarray]) -> None:
         """Update with an accepted measurement (the driven filter's tilts: linearised at the prediction, ``linearised``
         from :meth:`_nis`)."""
-        if self.driven:
+        if not self.imm:
             hx, h = linearised
             # filterpy's linear update on the linearised measurement: z - h(x) + H x has innovation z - h(x)
             self._filter.update(z - hx + h @ self._filter.x, R=r, H=h)
@@ -548,7 +601,7 @@ class Tracker:
 
     def _coast_imm(self) -> None:
         """The IMM without a measurement: the mode probabilities follow the Markov chain (filterpy's predict does not)."""
-        if not self.driven:
+        if self.imm:
             imm = self._filter
             imm.mu = imm.cbar.copy()
             imm._compute_mixing_probabilities()  # filterpy's own mixing step, as its update() runs it
@@ -643,7 +696,7 @@ class Tracker:
         if status in ("predicted", "rejected"):
             self._coast_imm()
         self._coast = 0 if status in ("ok", "restarted") else self._coast + 1
-        if self._coast >= self.config.max_coast_steps:
+        if self._coast >= self.config.max_coast_steps and not self.fixed:
             status = "lost"
         restarted = status == "restarted"
         return self._record(status, nis, np.zeros(self._dim) if restarted else bu, (z, r) if has else None, start=restarted)
@@ -653,7 +706,7 @@ class Tracker:
         if self.keep_history:
             if start:
                 self.starts.append(len(self.history))
-            q = self._filter.Q.copy() if self.driven else None
+            q = None if self.imm else self._filter.Q.copy()
             self.history.append((x.copy(), p.copy(), bu, measurement, self._stage, q))
             self.statuses.append(status)
         return _estimate_of(self.layout, x, p, status, nis, self._coast, self._stage)
@@ -662,6 +715,27 @@ class Tracker:
 def _estimate_of(lay: _Layout, x, p, status, nis, coast, stage) -> TrackEstimate:
     center, velocity, axis, axis_rate, cov = lay.pose(x, p, stage)
     return TrackEstimate(center, velocity, axis, axis_rate, cov, status, nis, coast)
+
+
+def _refiltered(tracker: Tracker, part: list, statuses: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The forward pass over one stretch of a stage-position track again, with the recorded position's error variance
+    the whole recording shows (the first frames were filtered with ``stage_noise_um``, before any showed it) and the
+    forward pass's own decisions (started, updated, only predicted): each step's (x, P) and the Q it was predicted with.
+    """
+    rerun = Tracker(tracker.config, driven=True, keep_history=False, jitter_var_um2=tracker.jitter_var_um2)
+    xs, ps, qs = [], [], []
+    for h, status in zip(part, statuses):
+        rerun._stage = h[4]
+        if rerun._filter is None:
+            rerun._start(*h[3])
+        else:
+            rerun._predict(None)
+            if status == "ok":
+                rerun._update(*h[3], rerun._nis(*h[3])[1])
+        xs.append(rerun._filter.x.copy())
+        ps.append(rerun._filter.P.copy())
+        qs.append(rerun._filter.Q.copy())
+    return np.array(xs), np.array(ps), np.array(qs)
 
 
 def _rts(xs: np.ndarray, ps: np.ndarray, f: np.ndarray, qs: np.ndarray, bus: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -720,10 +794,12 @@ def smooth(tracker: Tracker) -> list[TrackEstimate]:
     bounds = [*tracker.starts, len(hist)]
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         part = hist[lo:hi]
-        if tracker.driven:
-            f = tracker.models[0][0]
-            xs, ps = _rts(np.array([h[0] for h in part]), np.array([h[1] for h in part]), f,
-                          np.array([h[5] for h in part]), np.array([h[2] for h in part]))
+        if not tracker.imm:
+            if tracker.layout.jitter is not None:
+                xs, ps, qs = _refiltered(tracker, part, tracker.statuses[lo:hi])
+            else:
+                xs, ps, qs = np.array([h[0] for h in part]), np.array([h[1] for h in part]), np.array([h[5] for h in part])
+            xs, ps = _rts(xs, ps, tracker.models[0][0], qs, np.array([h[2] for h in part]))
         else:
             backward = tracker.backward_priors([h[3] for h in part])
             fused = [_fuse((h[0], h[1]), b) for h, b in zip(part, backward)]
@@ -755,7 +831,8 @@ class TrackStage:
     ``commanded`` state of the previous step's ``/stage``,
     :attr:`pipeline.loop.Step.previous`); ``stage_position`` takes the
     recorded stage position (a ``/stage`` message with status ``recorded``
-    in the step itself).  Parameters: the fields of :class:`TrackParams`.
+    in the step itself).  a's filter is the fixed model with ``a_fixed``,
+    the IMM without.  Parameters: the fields of :class:`TrackParams`.
 
     A filtered pose keeps its value while the filter only predicts; its
     status says why (``predicted``, ``rejected``, ``lost``, ...).  With
@@ -769,7 +846,7 @@ class TrackStage:
         keep_history = p.keep_history
         self.config = config
         self.keep_history = keep_history
-        self.trackers = {"a": Tracker(config, keep_history=keep_history),
+        self.trackers = {"a": Tracker(config, fixed=config.a_fixed, keep_history=keep_history),
                          "b": Tracker(config, driven=True, keep_history=keep_history)}
         # the recorded stage positions give b's end centre only: its axis comes from the images alone (the IMM)
         self._axis_b = Tracker(config, keep_history=keep_history) if config.driven == "stage_position" else None

@@ -463,7 +463,9 @@ def _judge_servo_log(path) -> int:
     re-run over its ``/pose/raw`` and ``/stage`` with ``keep_history``.  A
     step's motion is b's true one: standing (below 1 µm/s), accelerating
     (above 2000 µm/s², from the second difference of the truth, a detach
-    push) or steady.
+    push) or steady.  a is judged as its filter knew it: fixed to the
+    platform (``track.a_fixed``: its commands are known, all zero) or from
+    the images alone.
     """
     from pipeline.log import open_run
     from pipeline.loop import stage as registry_stage
@@ -478,6 +480,8 @@ def _judge_servo_log(path) -> int:
         track(dataclasses.replace(step.without(["/pose/filtered"]), previous=previous))
     smoothed = track.smoothed()
     dt = run.config["track"]["dt_s"]
+    a_fixed = bool(run.config["track"].get("a_fixed", False))
+    labels = {"a": "fixed model" if a_fixed else "images alone", "b": "commands known"}
     truth = np.array([st.messages["/truth"].objects["b"].end_center_um for st in steps])
     speed = np.linalg.norm(np.gradient(truth, dt, axis=0), axis=1)
     accel = np.linalg.norm(np.gradient(np.gradient(truth, dt, axis=0), dt, axis=0), axis=1)
@@ -488,7 +492,7 @@ def _judge_servo_log(path) -> int:
             part = _TruePart(np.asarray(t.end_center_um, float), np.asarray(t.axis, float), t.diameter_um)
             motion = "standing" if name == "a" or speed[k] < 1.0 else "accelerating" if accel[k] > 2000.0 else "steady"
             raw, filtered = step.messages["/pose/raw"].objects[name], step.messages["/pose/filtered"].objects[name]
-            label = "commands known" if name == "b" else "images alone"
+            label = labels[name]
             row = {"motion": motion, "raw": _errors(raw, part), ("filtered", label): _errors(filtered, part),
                    ("smoothed", label): _errors(sm.objects[name], part)}
             if name == "b" and motion != "standing" and filtered.end_center_um is not None:
@@ -498,42 +502,44 @@ def _judge_servo_log(path) -> int:
                 row["name"], row["k"], row["part"] = name, k, part
                 row["measured"] = (np.asarray(raw.end_center_um, float), np.asarray(raw.axis, float))
                 rows.append(row)
-    _standing_oracle(rows)
+    _offset_oracle(rows)
     from pipeline.bench._timing import print_table
 
-    a_rows = [r for r in rows if ("filtered", "images alone") in r]
-    b_rows = [r for r in rows if ("filtered", "commands known") in r]
-    table = _ratio_rows(a_rows, "images alone", TARGETS_IMAGES, ("standing",))
-    table += _ratio_rows(b_rows, "commands known", TARGETS_STAGE)
+    a_rows = [r for r in rows if r["name"] == "a"]
+    b_rows = [r for r in rows if r["name"] == "b"]
+    table = _ratio_rows(a_rows, labels["a"], TARGETS_STAGE if a_fixed else TARGETS_IMAGES, ("standing",))
+    table += _ratio_rows(b_rows, labels["b"], TARGETS_STAGE)
     for row in table:
-        row[0] = row[0].replace("images alone: standing", "a (standing, images alone)").replace("commands known:", "b (commands known):")
+        row[0] = row[0].replace(f"{labels['a']}: standing", f"a (standing, {labels['a']})").replace("commands known:", "b (commands known):")
     counts = {m: sum(1 for r in b_rows if r["motion"] == m) for m in MOTIONS}
     print_table(f"{path}: filtered (the loop's) and smoothed errors / raw error against the run's truth; b's steps: "
                 + ", ".join(f"{m} {n}" for m, n in counts.items()), _RATIO_HEADER, table)
     return 0
 
 
-def _standing_oracle(rows: list) -> None:
-    """The oracle of a servo run's part a, which stands still: a constant, so the best estimate from the raw poses is
-    their running mean (causal) or their mean (smoothed).  b has no trajectory class in a closed loop (even when
-    slower than 1 µm/s it still creeps towards the goal): no oracle."""
+def _offset_oracle(rows: list) -> None:
+    """The oracle of a servo run: it knows each part's true trajectory up to one constant offset (a stands still; b
+    moves as the run moved it), so its best estimate from the raw poses is the truth plus their mean error: the
+    running mean for the filter, the mean over the stretch for the smoother (position and axis).  What is left is the
+    measurements' bias, which no estimator of them removes."""
     stretches: dict = {}
     for r in rows:
-        if r["name"] == "a":
-            key = r["name"]
-            runs = stretches.setdefault(key, [[]])
-            if runs[-1] and runs[-1][-1]["k"] != r["k"] - 1:
-                runs.append([])
-            runs[-1].append(r)
+        runs = stretches.setdefault(r["name"], [[]])
+        if runs[-1] and runs[-1][-1]["k"] != r["k"] - 1:
+            runs.append([])
+        runs[-1].append(r)
     for runs in stretches.values():
         for run in runs:
-            centers = np.array([r["measured"][0] for r in run])
+            true_c = np.array([r["part"].end_center_um for r in run])
+            true_d = np.array([r["part"].axis for r in run])
             axes = np.array([r["measured"][1] / np.linalg.norm(r["measured"][1]) for r in run])
-            causal_c = np.cumsum(centers, axis=0) / np.arange(1, len(run) + 1)[:, None]
-            causal_d = np.cumsum(axes, axis=0)
+            axes *= np.sign(np.sum(axes * true_d, axis=1))[:, None]  # the axis's sign is not measured
+            errors = np.hstack([np.array([r["measured"][0] for r in run]) - true_c, axes - true_d])
+            causal = np.cumsum(errors, axis=0) / np.arange(1, len(run) + 1)[:, None]
+            mean = errors.mean(axis=0)
             for i, r in enumerate(run):
-                r[("filtered", "oracle")] = _errors_of(causal_c[i], causal_d[i], r["part"])
-                r[("smoothed", "oracle")] = _errors_of(centers.mean(axis=0), axes.sum(axis=0), r["part"])
+                r[("filtered", "oracle")] = _errors_of(true_c[i] + causal[i, :3], true_d[i] + causal[i, 3:], r["part"])
+                r[("smoothed", "oracle")] = _errors_of(true_c[i] + mean[:3], true_d[i] + mean[3:], r["part"])
 
 
 @dataclass(frozen=True)

@@ -43,3 +43,21 @@ def test_rendered_paper_sim_detach_ends_each_contact_within_2_steps_and_never_ho
     # the paper's plant: b lands on a and is lifted off within 2 steps, no more often than without vision (3 contacts by 2.2 s)
     assert 1 <= summary.contact_events <= 3 and summary.longest_contact_steps <= 2
     assert summary.max_penetration_um < 25.0  # the geometry-only run's deepest is 20.4 um (README)
+
+
+@pytest.mark.slow
+def test_rendered_naive_paper_sim_keeps_a_where_it_stands_while_b_hides_its_end(tmp_path):
+    scenario, render = load_servo_scenario(SCENARIOS / "paper-sim.toml")
+    # naive drives b into a: from ~2.6 s b's body hides a's end in both views (a's raw pose has no end centre)
+    scenario = dataclasses.replace(scenario, duration_s=4.0, control=dataclasses.replace(scenario.control, mode="naive"))
+    log = tmp_path / "naive.mcap"
+    summary = run_servo(scenario, log, render=render, progress=False)
+    steps = list(open_run(log).steps(["/pose/raw", "/pose/filtered", "/truth"]))
+    hidden = [s for s in steps if s.messages["/pose/raw"].objects["a"].end_center_um is None]
+    assert len(hidden) >= 20  # the case this test is about: a unmeasured for far longer than b's filter may coast
+    for s in hidden:
+        a, truth = s.messages["/pose/filtered"].objects["a"], s.messages["/truth"].objects["a"]
+        assert a.status != "lost" and a.end_center_um is not None
+        assert np.linalg.norm(np.subtract(a.end_center_um, truth.end_center_um)) < POSITION_TOL_UM
+    assert summary.hold_steps == 0  # a fixed to the platform is not lost: the loop goes on (before: held from 2.6 s)
+    assert summary.longest_contact_steps >= 20  # and naive shows why detach is needed: b stays inside a

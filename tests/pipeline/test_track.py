@@ -69,7 +69,9 @@ def test_the_stage_position_filter_equals_procedural_filterpy():
 def test_the_driven_smoother_is_the_batch_least_squares_solution():
     # independent reference: the MAP trajectory of the linear-Gaussian model in one dense solve.  Unknowns: x_0 ~ N(start)
     # and each step's process noise a_k ~ N(0, I) with x_{k+1} = F x_k + G_k a_k, G_k G_k^T = Q_k (Q_k has rank < 12:
-    # the white acceleration has rank 1 per coordinate), z_k = H x_k + (s_k, 0) + v, v ~ N(0, R)
+    # the white acceleration has rank 1 per coordinate), z_k = H x_k + (s_k, 0) + v, v ~ N(0, R).
+    # The smoother's model has one variance of the stage's position error over the whole recording, the one the
+    # recording shows (the tracker's at the end): in the start prior and in every Q_k
     cfg = TrackConfig(driven="stage_position")
     trk = Tracker(cfg, driven=True)
     n, dim = 25, 12
@@ -78,7 +80,11 @@ def test_the_driven_smoother_is_the_batch_least_squares_solution():
         trk.step(zp[k], zd[k], R, u=stage[k])
     f, _, _ = driven_model(cfg)
     n_theta = dim * n
-    x0, p0 = trk.history[0][0], trk.history[0][1]
+    var, prior_var = trk.jitter_var_um2, cfg.stage_noise_um**2
+    assert var < 0.1 * prior_var  # the recording shows a far better stage than the prior: the case that matters
+    jitter = np.arange(3, 6)
+    x0, p0 = trk.history[0][0], trk.history[0][1].copy()
+    p0[:6, :6] += (var - prior_var) * np.block([[np.eye(3), -np.eye(3)], [-np.eye(3), np.eye(3)]])  # offset, jitter
     a_map = np.zeros((dim, n_theta))
     a_map[:, :dim] = np.eye(dim)
     vals, vecs = np.linalg.eigh(p0)
@@ -88,7 +94,9 @@ def test_the_driven_smoother_is_the_batch_least_squares_solution():
     rhs.append(np.zeros(n_theta - dim))
     maps = [a_map.copy()]
     for k in range(1, n):
-        vals, vecs = np.linalg.eigh(trk.history[k][5])
+        q = trk.history[k][5].copy()
+        q[jitter, jitter] = var
+        vals, vecs = np.linalg.eigh(q)
         a_map = f @ a_map
         a_map[:, dim * k : dim * (k + 1)] += vecs * np.sqrt(np.clip(vals, 0.0, None))
         maps.append(a_map.copy())
@@ -139,6 +147,50 @@ def test_a_stage_that_reports_worse_than_the_images_is_not_rejected_and_adds_not
     filtered, smoothed = run_recorded(stage, zp, zd, driven="stage_position")
     assert all(m.status == "ok" for m in filtered)
     assert rms_ratio(filtered, p, zp) <= 1.05 and rms_ratio(smoothed, p, zp) <= 1.05  # no worse than raw (5 %: 80 frames)
+
+
+def test_the_smoother_takes_the_stage_error_the_whole_recording_shows_from_the_first_frame():
+    # an exact stage (1 nm) under 0.02 µm measurements: the first 10 frames were filtered with the prior stage_noise_um
+    # (0.5 µm), which left their estimates at their raw measurements; the offset is one constant that all 80 frames
+    # measure, so the smoother puts those frames at the offset too
+    stage, p, zp, zd = recorded_positions(80, seed=6, jitter_um=0.001)
+    filtered, smoothed = run_recorded(stage, zp, zd, driven="stage_position")
+    first = slice(0, 10)
+    assert rms_ratio(filtered[first], p[first], zp[first]) > 0.9  # the prior: the filter could not do better there
+    assert rms_ratio(smoothed[first], p[first], zp[first]) < 0.3  # ~1/sqrt(80) = 0.11 for white noise; 0.3 leaves room
+
+
+def test_a_fixed_part_is_the_running_mean_filtered_and_the_mean_smoothed_and_is_never_lost():
+    # a part that nothing moves, with a drift far below the noise: the best estimate of a constant from equally
+    # weighted measurements is their mean (running, causally), and without measurements it stays where it was
+    cfg = TrackConfig(fixed_drift_um=1e-9, fixed_axis_drift=1e-12)
+    trk = Tracker(cfg, fixed=True)
+    rng = np.random.default_rng(7)
+    truth_p, truth_d = np.array([10.0, -20.0, -3000.0]), np.array([0.0, 0.0, -1.0])
+    zp = truth_p + rng.normal(0.0, SIGMA_UM, (40, 3))
+    zd = truth_d + rng.normal(0.0, SIGMA_AXIS, (40, 3))
+    est = [trk.step(zp[k], zd[k], R) for k in range(40)]
+    coast = [trk.step() for _ in range(3 * cfg.max_coast_steps)]
+    assert all(e.status == "ok" for e in est) and all(e.status == "predicted" for e in coast)
+    running = np.cumsum(zp, axis=0) / np.arange(1, 41)[:, None]
+    np.testing.assert_allclose([e.end_center_um for e in est], running, atol=1e-6)  # 1e-6 µm: the drift's share
+    np.testing.assert_allclose(coast[-1].end_center_um, running[-1], atol=1e-6)
+    assert np.all(coast[-1].velocity_um_s == 0.0) and np.all(coast[-1].axis_rate_per_s == 0.0)
+    mean_axis = zd.mean(axis=0) / np.linalg.norm(zd.mean(axis=0))
+    sm = smooth(trk)
+    np.testing.assert_allclose([s.end_center_um for s in sm], np.broadcast_to(zp.mean(axis=0), (70, 3)), atol=1e-6)
+    np.testing.assert_allclose(sm[0].axis, mean_axis, atol=1e-9)
+    assert trk.step(zp[0], zd[0], R).status == "ok"  # a measurement again after the long gap: accepted
+
+
+def test_the_servo_track_stage_keeps_a_fixed_and_b_driven():
+    from pipeline import SCENARIOS_DIR
+    from pipeline.servo import load_servo_scenario
+
+    scenario, _ = load_servo_scenario(SCENARIOS_DIR / "paper-sim.toml")
+    stage = TrackStage(**dataclasses.asdict(scenario.track))
+    assert stage.trackers["a"].fixed and stage.trackers["b"].driven
+    assert TrackStage().trackers["a"].imm  # process: a's platform may move, from the images alone
 
 
 def stage_run(commands, seed=0, lag_s=0.02):
@@ -280,10 +332,7 @@ def test_outlier_is_gated_missing_is_predicted_and_a_long_gap_is_lost():
     assert statuses[:3] == ["predicted"] * 3 and statuses[-1] == "lost"
 
 
-def test_the_smoother_splits_at_restarts_and_smooths_through_gaps():
-    cfg = TrackConfig(max_rejections=2, driven="stage_position")
-    trk = Tracker(cfg, driven=True)
-    stage, p, zp, zd = recorded_positions(60, seed=5, jitter_um=0.05)
+def feed_with_gap_and_slip(trk, stage, zp, zd):
     for k in range(60):
         if 20 <= k < 25:
             trk.step(u=stage[k])  # no measurement: the filter predicts
@@ -291,6 +340,13 @@ def test_the_smoother_splits_at_restarts_and_smooths_through_gaps():
             trk.step(zp[k] + 800.0, zd[k], R, u=stage[k])  # b slipped 800 um in the gripper: rejected twice, then restarted
         else:
             trk.step(zp[k], zd[k], R, u=stage[k])
+
+
+def test_the_smoother_splits_at_restarts_and_smooths_through_gaps():
+    cfg = TrackConfig(max_rejections=2, driven="stage_position")
+    trk = Tracker(cfg, driven=True)
+    stage, p, zp, zd = recorded_positions(60, seed=5, jitter_um=0.05)
+    feed_with_gap_and_slip(trk, stage, zp, zd)
     assert trk.starts == [0, 41]
     assert trk.statuses[20:25] == ["predicted"] * 5 and trk.statuses[40:42] == ["rejected", "restarted"]
     sm = smooth(trk)
@@ -300,12 +356,17 @@ def test_the_smoother_splits_at_restarts_and_smooths_through_gaps():
     filtered = np.array([stage[k] + h[0][0:3] + h[0][3:6] for k, h in enumerate(trk.history)])
     smoothed = np.array([s.end_center_um for s in sm])
     assert np.abs(smoothed[gap] - p[gap]).max() < np.abs(filtered[gap] - p[gap]).max()
-    # each stretch is filterpy's rts_smoother with the tracker's own Q per step (no input in these dynamics)
+    # each stretch is filterpy's rts_smoother with the Q per step (no input in these dynamics) of the forward pass with
+    # the stage error's variance the whole recording shows (the smoother's model): a tracker built with it
+    pinned = Tracker(cfg, driven=True, jitter_var_um2=trk.jitter_var_um2)
+    feed_with_gap_and_slip(pinned, stage, zp, zd)
+    assert pinned.statuses == trk.statuses
     f, _, _ = driven_model(cfg)
     ref = []
     for lo, hi in ((0, 41), (41, 60)):
-        xs, ps = np.array([h[0] for h in trk.history[lo:hi]]), np.array([h[1] for h in trk.history[lo:hi]])
-        ref.append(rts_smoother(xs, ps, [f] * (hi - lo), [h[5] for h in trk.history[lo:hi]][1:] + [trk.history[hi - 1][5]])[0])
+        hist = pinned.history[lo:hi]
+        xs, ps = np.array([h[0] for h in hist]), np.array([h[1] for h in hist])
+        ref.append(rts_smoother(xs, ps, [f] * (hi - lo), [h[5] for h in hist][1:] + [hist[-1][5]])[0])
     ref = np.concatenate(ref)
     np.testing.assert_allclose(smoothed, stage + ref[:, 0:3] + ref[:, 3:6], rtol=1e-9, atol=1e-9)
 

@@ -2,8 +2,10 @@
 
 Used by ``test_track.py``'s refactor-equivalence check: ``data/track_reference.npz``
 holds these outputs as computed by ``pipeline/track.py`` before its speed-up
-(commit ccf190b); ``python tests/pipeline/track_sequence.py`` rewrites it, which only a deliberate change of
-the trackers' results may do.
+(commit ccf190b), except the ``stage_position`` run's, rewritten when its results changed on purpose (the
+recorded stage's error spread taken per stretch between restarts, and the smoother's forward pass run again
+with the variance the whole recording shows); ``python tests/pipeline/track_sequence.py`` rewrites it all,
+which only a deliberate change of the trackers' results may do.
 """
 
 from pathlib import Path

@@ -40,7 +40,7 @@ def test_bench_accuracy_judges_a_servo_log_by_motion(capsys, tmp_path):
     run_servo(dataclasses.replace(scenario, duration_s=1.0), log, progress=False)
     assert main(["bench", "accuracy", "--servo-log", str(log)]) == 0
     out = capsys.readouterr().out
-    assert "a (standing, images alone), position" in out and "b (commands known): steady, position" in out
+    assert "a (standing, fixed model), position" in out and "b (commands known): steady, position" in out  # servo: a is fixed
 
 
 @pytest.mark.slow
