@@ -233,7 +233,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("reconstruct", "both views through the image Jacobians: end centre, axis, diameter, covariance", _FEATURES,
           ("/pose/raw",), params="pipeline.reconstruct:ReconstructParams", factory=_lazy("pipeline.reconstruct:ReconstructStage")),
     # /stage of this step: a recording's stage position; of the previous step: the command the plant accepted
-    Stage("track", "Kalman filters (filterpy): b's driven by the plant's commands or recorded positions, else an IMM",
+    Stage("track", "Kalman filters (filterpy): b's driven by the plant's commands or recorded positions, a's fixed in servo, else an IMM",
           ("/pose/raw", "/stage"), ("/pose/filtered",), reads_previous=("/stage",), params="pipeline.track:TrackParams",
           factory=_lazy("pipeline.track:TrackStage")),
     Stage("collision", "the paper's 11 cases and Δ1..Δ12: exact contact, clearance, contact point", ("/pose/filtered", "/truth"),
