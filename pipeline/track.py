@@ -452,7 +452,9 @@ class Tracker:
     when driven, the input that moved the object since the previous frame).
     With ``keep_history`` it keeps what :func:`smooth` needs (an offline
     run); a closed loop does not.  A fixed track is never ``lost``: without
-    measurements it stays where the part was.
+    measurements it stays where the part was.  ``jitter_var_um2`` (µm²), if
+    given, is the recorded stage position's error variance at every frame
+    instead of what the frames show as they come (the smoother's re-run).
     """
 
     def __init__(self, config: TrackConfig | None = None, *, driven: bool = False, fixed: bool = False, keep_history: bool = True,
