@@ -114,21 +114,14 @@ class Record:
     FIELD_DOCS: ClassVar[dict[str, str]] = {}
 
     def __post_init__(self) -> None:
-        for name, _, convert, _, path in _plan(type(self)):
-            object.__setattr__(self, name, convert(getattr(self, name), path))
-        self._check(type(self).__name__)
+        _compiled(type(self))[0](self)
 
     def _check(self, path: str) -> None:
         """Raise :class:`MessageError` if the fields contradict each other."""
 
     def to_json(self) -> dict:
         """The message as plain JSON values (fields without a value left out)."""
-        out = {}
-        for name, _, _, emit, _ in _plan(type(self)):
-            value = getattr(self, name)
-            if value is not None:
-                out[name] = emit(value)
-        return out
+        return _compiled(type(self))[1](self)
 
     @classmethod
     def from_json(cls, d, path: str | None = None):
@@ -155,7 +148,7 @@ class Record:
         if unknown:
             raise MessageError(f"{path}: unknown field {unknown[0]!r} (expected fields: {', '.join(sorted(names))})")
         values = {}
-        for name, nullable, convert, _, _ in plan:
+        for name, nullable, convert, _ in plan:
             if name in d:
                 values[name] = convert(d[name], f"{path}.{name}")
             elif nullable:
@@ -530,17 +523,97 @@ def _fields(cls) -> list:
 
 
 def _build_plan(cls: type) -> list:
-    """``[(field name, nullable, converter, emitter, error path)]`` of a record class (cached: :data:`_plan`).
+    """``[(field name, nullable, converter, error path)]`` of a record class (cached: :data:`_plan`).
 
-    Built once per class: construction, :meth:`Record.from_json` and
-    :meth:`Record.to_json` run at every message and only look their field types up here.
+    Built once per class: :meth:`Record.from_json` and the generated construction
+    (:func:`_compiled`) run at every message and only look their field types up here.
     """
-    return [(f.name, _split_optional(tp)[1], _coercer(tp), _emitter(tp), f"{cls.__name__}.{f.name}") for f, tp in _fields(cls)]
+    return [(f.name, _split_optional(tp)[1], _coercer(tp), f"{cls.__name__}.{f.name}") for f, tp in _fields(cls)]
 
 
 #: :func:`_build_plan` cached per class; typed as a plain function of a class (mypy takes a class object for its
 #: instances when it checks ``functools.cache``'s Hashable argument)
 _plan: Callable[[type], list] = functools.cache(_build_plan)
+
+
+def _compile(cls: type) -> tuple[Callable, Callable]:
+    """``(post_init, to_json)`` of a record class: Python source generated from its plan (cached: :data:`_compiled`).
+
+    Messages are built and serialised at every step of a run.  The generated
+    functions do per field what the plan's converter and emitter do, without
+    their calls for the common cases: a value already in its converted form
+    (a finite float, an int, a str, a bool, a record of the field's class, a
+    keyed dict of those, a tuple of finite floats) is kept as it is, a float
+    ndarray of the right shape becomes a tuple; anything else goes through the
+    plan's converter, which converts it or raises its error.
+    """
+    env: dict[str, object] = {"_set": object.__setattr__, "_ndarray": np.ndarray}
+    init = ["def post_init(self):"]
+    emit = ["def to_json(self):", "    out = {}"]
+    for k, ((name, nullable, converter, path), (_, tp)) in enumerate(zip(_plan(cls), _fields(cls))):
+        inner = _split_optional(tp)[0]
+        env[f"conv{k}"], env[f"emit{k}"], env[f"type{k}"] = converter, _emitter(tp), inner
+        convert = f"_set(self, {name!r}, conv{k}(v, {path!r}))"
+        init += [f"    v = self.{name}", "    if v is None:", f"        {'pass' if nullable else convert}"]
+        length = _vector_length(inner)
+        if length is not None:
+            # a finite sum: every element is finite (a NaN or an infinity makes it NaN or infinite; an overflow goes the
+            # converter's way, which takes it)
+            env[f"floats{k}"] = (float,) * length
+            init += [f"    elif type(v) is _ndarray and v.shape == ({length},) and v.dtype.kind == 'f':",
+                     "        t = tuple(v.tolist())",
+                     f"        _set(self, {name!r}, t if (s := sum(t)) - s == 0.0 else conv{k}(v, {path!r}))",
+                     f"    elif not (type(v) is tuple and tuple(map(type, v)) == floats{k} and (s := sum(v)) - s == 0.0):",
+                     f"        {convert}"]
+        else:
+            test, keep = _fast_test(inner, f"type{k}", env, k)
+            if test is not None:
+                init += [f"    elif {test}:", f"        {keep.format(name=repr(name))}"]
+            init += ["    else:", f"        {convert}"]
+        value = "v" if inner in _JSON_TYPES else "list(v)" if length is not None else f"emit{k}(v)"
+        emit += [f"    v = self.{name}"] + (["    if v is not None:", f"        out[{name!r}] = {value}"] if nullable
+                                            else [f"    out[{name!r}] = {value}"])
+    init.append(f"    self._check({cls.__name__!r})")
+    emit.append("    return out")
+    exec(compile("\n".join(init + emit), f"<microservo.{cls.__name__} fields>", "exec"), env)
+    return env["post_init"], env["to_json"]  # type: ignore[return-value]
+
+
+#: :func:`_compile` cached per class (typed as :data:`_plan` is)
+_compiled: Callable[[type], tuple[Callable, Callable]] = functools.cache(_compile)
+
+
+def _vector_length(tp) -> int | None:
+    """``n`` of a float vector type ``Annotated[tuple[float, ...], _Length(n)]``, else None."""
+    if typing.get_origin(tp) is Annotated:
+        base, meta = typing.get_args(tp)[0], typing.get_args(tp)[1]
+        if isinstance(meta, _Length) and typing.get_args(base)[0] is float:
+            return meta.n
+    return None
+
+
+def _fast_test(tp, type_name: str, env: dict, k: int) -> tuple[str | None, str]:
+    """``(expression, statement)`` for :func:`_compiled`: the expression is true when ``v`` is already what the
+    converter of type ``tp`` would return (None when there is no such shortcut), the statement keeps it."""
+    scalar = {float: "type(v) is float and v - v == 0.0", int: "type(v) is int", bool: "type(v) is bool", str: "type(v) is str"}
+    if tp in scalar:
+        return scalar[tp], "pass"
+    if isinstance(tp, type) and issubclass(tp, Record):
+        return f"isinstance(v, {type_name})", "pass"
+    if typing.get_origin(tp) is Annotated and isinstance(typing.get_args(tp)[1], _Keys):
+        item, nullable = _split_optional(typing.get_args(typing.get_args(tp)[0])[1])
+        env[f"names{k}"], env[f"item{k}"] = typing.get_args(tp)[1].names, item
+        if isinstance(item, type) and issubclass(item, Record):
+            each = f"type(x) is item{k}"
+        elif item is float:
+            each = "type(x) is float and x - x == 0.0"
+        else:
+            return None, ""
+        if nullable:
+            each = f"x is None or ({each})"
+        # the converter's dict is a new one in the order of the names: so is the kept one
+        return f"type(v) is dict and tuple(v) == names{k} and all({each} for x in v.values())", "_set(self, {name}, dict(v))"
+    return None, ""
 
 
 def _split_optional(tp):

@@ -132,6 +132,41 @@ def test_constructor_validates_like_from_json():
         CollisionMessage(0, 0, "no_pose_a", None, None, None, None, None, None, None, None, None, params={"delta13": 1.0})
 
 
+@pytest.mark.parametrize(
+    "value, words",
+    [
+        (np.array([0.0, np.nan, 1.0]), "ObjectPose.end_center_um[1]: expected a finite number, found nan"),
+        (np.array([0.0, 0.0, np.inf]), "ObjectPose.end_center_um[2]: expected a finite number, found inf"),
+        ((1.0, -np.inf, 0.0), "ObjectPose.end_center_um[1]: expected a finite number, found -inf"),
+        (np.zeros((3, 1)), "ObjectPose.end_center_um[0]: expected a number, found array([0.])"),
+        (np.zeros(4), "ObjectPose.end_center_um: expected an array of 3 numbers, found 4 elements"),
+        ((1.0, 2.0), "ObjectPose.end_center_um: expected an array of 3 numbers, found 2 elements"),
+    ],
+)
+def test_constructor_refuses_non_finite_and_misshapen_vectors_of_every_form(value, words):
+    # arrays and tuples of floats are taken without the converter's calls (messages.py's generated checks): each way
+    # in must still refuse what the converter refuses, with its words
+    with pytest.raises(MessageError) as info:
+        ObjectPose(value, (0.0, 0.0, 1.0), 10.0, "ok")
+    assert str(info.value).startswith(words)
+
+
+def test_constructor_takes_every_form_as_from_json_does():
+    # ints, numpy scalars and float32 inside tuples and dicts become floats; a keyed dict is copied in its keys' order
+    raw = {"b": ObjectPose(None, None, None, "missing"), "a": ObjectPose((1, np.float64(2.0), np.float32(0.5)), [0, 0, 1], 3, "ok")}
+    m = PosesMessage(1, 0, raw)
+    assert list(m.objects) == ["a", "b"] and m.objects is not raw
+    assert m.objects["a"].end_center_um == (1.0, 2.0, 0.5) and all(type(x) is float for x in m.objects["a"].end_center_um)
+    assert type(m.objects["a"].diameter_um) is float
+    assert PosesMessage.from_json(json.loads(json.dumps(m.to_json()))) == m
+    same = {"a": raw["a"], "b": raw["b"]}
+    assert PosesMessage(1, 0, same).objects is not same  # the message keeps its own dict whatever it was given
+    with pytest.raises(MessageError, match=r"^ObjectPose.diameter_um: expected a finite number, found nan$"):
+        ObjectPose(None, None, np.float64("nan"), "missing")
+    with pytest.raises(MessageError, match=r"^CollisionMessage.params.delta2: expected a finite number, found inf$"):
+        CollisionMessage(0, 0, "no_pose_a", None, None, None, None, None, None, None, None, None, params={"delta2": math.inf})
+
+
 def test_collision_report_converts_both_ways():
     # b's end 300 um above a's end disk, coaxial: apart, clearance 300 um by construction
     report = detect(Cylinder((0, 0, 0), (0, 0, -1), 4000.0), Cylinder((0, 0, 300), (0, 0, 1), 5000.0))
