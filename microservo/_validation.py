@@ -26,6 +26,9 @@ __all__ = [
 ]
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def check_array(value, name: str, shape: tuple) -> np.ndarray:
     """Return ``value`` as a finite float64 array of the given shape.
 
@@ -42,7 +45,7 @@ def check_array(value, name: str, shape: tuple) -> np.ndarray:
     ValueError
         If the shape differs or an element is NaN or infinite.
     """
-    if type(value) is np.ndarray and value.dtype == np.float64:
+    if type(value) is np.ndarray and (value.dtype is _FLOAT64 or value.dtype == np.float64):
         arr = value
     else:
         try:
@@ -51,7 +54,12 @@ def check_array(value, name: str, shape: tuple) -> np.ndarray:
             raise ValueError(f"{name}: expected numbers of shape {_fmt(shape)}, got {value!r}") from exc
     if arr.shape != shape and (arr.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, arr.shape))):
         raise ValueError(f"{name}: expected shape {_fmt(shape)}, got shape {arr.shape}")
-    finite = all(map(math.isfinite, arr.tolist())) if arr.ndim == 1 and arr.size <= 16 else np.isfinite(arr).all()
+    if arr.ndim == 1 and arr.size <= 16:
+        # a finite sum means every element is finite (a NaN or an infinity makes it NaN or infinite); else look at each
+        total = sum(arr.tolist())
+        finite = total - total == 0.0 or all(map(math.isfinite, arr.tolist()))
+    else:
+        finite = np.isfinite(arr).all()
     if not finite:
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(f"{name}: expected finite numbers, got {arr[tuple(bad)]} at index {tuple(int(i) for i in bad)}")
@@ -81,7 +89,7 @@ def check_unit_vector(value, name: str) -> np.ndarray:
         the smallest a direction is recovered from).
     """
     v = check_vector(value, name)
-    norm = float(np.linalg.norm(v))
+    norm = math.sqrt(v.dot(v))  # np.linalg.norm of a vector: the same dot, without its dispatch
     if not norm > 1e-300:
         raise ValueError(f"{name}: expected a non-zero direction, got {v.tolist()}")
     return v / norm

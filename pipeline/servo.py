@@ -28,7 +28,7 @@ from pipeline._params import as_section
 from pipeline.collision import CollisionReport, Cylinder, detect
 from pipeline.control import MODES, ControlConfig
 from pipeline.loop import PLANT, Step, build_stages, effective_config, run
-from pipeline.messages import ObjectPose, PosesMessage
+from pipeline.messages import OBJECTS, ObjectPose, PosesMessage
 from pipeline.motion_stage import (
     PLANTS,
     MotionStageStep,
@@ -124,18 +124,23 @@ def geometry_source(scenario: ServoScenario, stage: StageDriver, clock: Simulate
     synthetic stage's) is set to each step's time first.
     """
     rng = np.random.default_rng(scenario.seed)
-    cov = np.diag([scenario.pose_noise_um**2] * 3 + [scenario.axis_noise**2] * 3).ravel()
+    noise = [scenario.pose_noise_um] * 3 + [scenario.axis_noise] * 3
+    cov = tuple(np.diag(np.square(noise)).ravel().tolist())
+    scales = {n: np.tile(noise, n) for n in range(len(OBJECTS) + 1)}
     for truth in _truths(scenario, stage, clock):
         k, t_ns, t_s = truth.frame, truth.t_ns, truth.frame * scenario.dt_s
+        lost_b = any(t0 <= t_s < t1 for t0, t1 in scenario.dropouts_s)
+        measured = [name for name in truth.objects if not (name == "b" and lost_b)]
+        # one draw for the step: the same numbers as normal(0, noise, 3) for each end centre, then its axis, object by object
+        draws = (0.0 + scales[len(measured)] * rng.standard_normal(6 * len(measured))).reshape(-1, 2, 3)
         raw = {}
         for name, pose in truth.objects.items():
-            lost = name == "b" and any(t0 <= t_s < t1 for t0, t1 in scenario.dropouts_s)
-            if lost:
+            if name not in measured:
                 raw[name] = ObjectPose(None, None, pose.diameter_um, "missing")
                 continue
-            center = np.asarray(pose.end_center_um) + rng.normal(0.0, scenario.pose_noise_um, 3)
-            axis = np.asarray(pose.axis) + rng.normal(0.0, scenario.axis_noise, 3)
-            raw[name] = ObjectPose(center, axis / np.linalg.norm(axis), pose.diameter_um, "ok", cov)
+            d_center, d_axis = draws[measured.index(name)]
+            axis = pose.axis + d_axis
+            raw[name] = ObjectPose(pose.end_center_um + d_center, axis / math.sqrt(axis.dot(axis)), pose.diameter_um, "ok", cov)
         yield Step(k, t_ns, {"/truth": truth, "/pose/raw": PosesMessage(t_ns, k, raw)})
 
 
