@@ -318,7 +318,9 @@ class ControlStage:
             return None
         a, b = poses.objects["a"], poses.objects["b"]
         collision = step.messages.get("/collision")
-        report = collision.to_report() if collision is not None and collision.status == "ok" else None
+        # control_step reads the report in contact, or apart for the safety filter (mode avoid) only
+        needed = collision is not None and collision.status == "ok" and (collision.contact or self.config.mode == "avoid")
+        report = collision.to_report() if needed else None
         diameter_a = collision.diameter_a_um if collision is not None and collision.diameter_a_um else a.diameter_um
         reason = hold_reason(a, b, diameter_a)
         if reason is not None:

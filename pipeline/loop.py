@@ -62,6 +62,7 @@ __all__ = [
     "collision_stage",
     "effective_config",
     "graph_lines",
+    "pose_cylinder",
     "previous_topics",
     "run",
     "stage",
@@ -186,7 +187,7 @@ def collision_stage(step: Step, *, inflate_diameter_a_um: float) -> CollisionMes
     diameter used.  A pose without a value (or without a diameter) gives a
     message with status ``no_pose_a`` / ``no_pose_b`` / ``no_pose_ab``.
     """
-    from pipeline.collision import Cylinder, detect
+    from pipeline.collision import detect
 
     poses = step.messages.get("/pose/filtered") or step.messages["/truth"]
     a, b = poses.objects["a"], poses.objects["b"]
@@ -196,8 +197,20 @@ def collision_stage(step: Step, *, inflate_diameter_a_um: float) -> CollisionMes
     if missing:
         return CollisionMessage.unavailable(t_ns=step.t_ns, frame=step.frame, status=f"no_pose_{missing}")
     diameter_a = a.diameter_um + inflate_diameter_a_um
-    report = detect(Cylinder(a.end_center_um, a.axis, diameter_a), Cylinder(b.end_center_um, b.axis, b.diameter_um))
+    report = detect(pose_cylinder(a.end_center_um, a.axis, diameter_a), pose_cylinder(b.end_center_um, b.axis, b.diameter_um))
     return CollisionMessage.from_report(report, t_ns=step.t_ns, frame=step.frame, diameter_a_um=diameter_a)
+
+
+@functools.lru_cache(maxsize=8)
+def pose_cylinder(end_center_um: tuple[float, ...], axis: tuple[float, ...], diameter_um: float):
+    """The :class:`pipeline.collision.Cylinder` of a pose's fields (a message's tuples), for :func:`detect`.
+
+    Cached: a part that stands still (a's true pose) is the same cylinder at
+    every step, built and checked once.  The cylinder is shared: read it, never change its arrays.
+    """
+    from pipeline.collision import Cylinder
+
+    return Cylinder(end_center_um, axis, diameter_um)
 
 
 def _pure(fn: Callable[..., Any]) -> Callable[..., Callable[[Step], Any]]:

@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -308,7 +308,7 @@ class SyntheticStage:
         self._t = self.clock()
 
     def _quantize(self, x: np.ndarray) -> np.ndarray:
-        return np.round(x / self._resolution) * self._resolution
+        return (x / self._resolution).round() * self._resolution
 
     def _follow_clock(self) -> None:
         """Move from the last call's time to the clock's: the lagged velocity moves the pose, limits apply."""
@@ -345,12 +345,13 @@ class SyntheticStage:
         if not np.all(np.isfinite(cmd)):
             cmd = np.zeros(5)
             status = "invalid_command"
-        clipped = np.clip(cmd, -self._max_rate, self._max_rate)
-        if status == "ok" and np.any(clipped != cmd):
+        clipped = np.minimum(np.maximum(cmd, -self._max_rate), self._max_rate)  # np.clip, without its dispatch
+        if status == "ok" and (clipped != cmd).any():
             status = "saturated"
         self._cmd = clipped
         self._status = status
-        return replace(self.read_state(), velocity=clipped.copy())
+        reading = self.read_state()
+        return StageReading(reading.pose, clipped.copy(), reading.status)
 
     def stop(self) -> None:
         self._follow_clock()

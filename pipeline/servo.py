@@ -25,9 +25,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pipeline._params import as_section
-from pipeline.collision import CollisionReport, Cylinder, detect
+from pipeline.collision import CollisionReport, detect
 from pipeline.control import MODES, ControlConfig
-from pipeline.loop import PLANT, Step, build_stages, effective_config, run
+from pipeline.loop import PLANT, Step, build_stages, effective_config, pose_cylinder, run
 from pipeline.messages import OBJECTS, ObjectPose, PosesMessage
 from pipeline.motion_stage import (
     PLANTS,
@@ -231,7 +231,7 @@ class TruthMonitor:
         truth = step.messages.get("/truth")
         if truth is not None:
             a, b = truth.objects["a"], truth.objects["b"]
-            report = detect(Cylinder(a.end_center_um, a.axis, a.diameter_um), Cylinder(b.end_center_um, b.axis, b.diameter_um))
+            report = detect(pose_cylinder(a.end_center_um, a.axis, a.diameter_um), pose_cylinder(b.end_center_um, b.axis, b.diameter_um))
             s.min_clearance_um = min(s.min_clearance_um, report.clearance_um)
             if report.contact:
                 s.contact_steps += 1

@@ -121,7 +121,8 @@ def quaternion_from_to(src, dst) -> tuple[float, float, float, float]:
 
 def _vec3(p_um) -> Vector3:
     k = SCENE_UNITS_PER_UM
-    return Vector3(x=float(p_um[0]) * k, y=float(p_um[1]) * k, z=float(p_um[2]) * k)
+    x, y, z = p_um.tolist() if isinstance(p_um, np.ndarray) else p_um
+    return Vector3(x=x * k, y=y * k, z=z * k)
 
 
 def _pose(position_um, local_axis, direction) -> Pose:
@@ -151,14 +152,15 @@ def scene_update(
     ok = {name: p for name, p in (poses.objects.items() if poses else ()) if p.status == "ok"}
     for name, p in ok.items():
         length_um = DRAWN_LENGTH_DIAMETERS * p.diameter_um
-        centre_um = np.asarray(p.end_center_um) + 0.5 * length_um * np.asarray(p.axis)
+        half_um = 0.5 * length_um
+        centre_um = [c + half_um * d for c, d in zip(p.end_center_um, p.axis)]
         size = Vector3(x=p.diameter_um * SCENE_UNITS_PER_UM, y=p.diameter_um * SCENE_UNITS_PER_UM, z=length_um * SCENE_UNITS_PER_UM)
         cylinder = CylinderPrimitive(pose=_pose(centre_um, (0, 0, 1), p.axis), size=size, bottom_scale=1.0, top_scale=1.0, color=_COLORS[name])
         entities.append(
             SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id=name, metadata=_UNITS, cylinders=[cylinder])
         )
     if collision is not None and collision.contact_point_um is not None and "a" in ok:
-        point_um = np.asarray(ok["a"].end_center_um) + np.asarray(collision.contact_point_um)
+        point_um = [c + x for c, x in zip(ok["a"].end_center_um, collision.contact_point_um)]
         d = 0.1 * ok["a"].diameter_um * SCENE_UNITS_PER_UM
         sphere = SpherePrimitive(pose=_pose(point_um, (0, 0, 1), (0, 0, 1)), size=Vector3(x=d, y=d, z=d), color=_CONTACT)
         entities.append(
@@ -167,7 +169,8 @@ def scene_update(
     if control is not None:
         arrows = []
         for u, color in ((control.u_a, _U_A), (control.u_d, _U_D)):
-            length_um = ARROW_SECONDS * float(np.linalg.norm(u))
+            u_arr = np.array(u)
+            length_um = ARROW_SECONDS * math.sqrt(u_arr.dot(u_arr))  # np.linalg.norm's dot, without its dispatch
             if length_um > 0:
                 scale = length_um * SCENE_UNITS_PER_UM
                 arrows.append(
