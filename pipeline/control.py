@@ -224,7 +224,7 @@ def control_step(
     if config.mode != "naive" and report is not None and report.contact:
         direction = detach_direction(report.contact_point_um, axis_a, diameter_a_um, axis_from_tilt(x[3:]))
         u_d = np.concatenate([config.eps_d * np.linalg.norm(err) * direction, [0.0, 0.0]])
-    return ControlCommand(config.mode, x, xd, err, u_a, u_d, u_a + u_d, bool(np.any(u_d != 0)), barrier)
+    return ControlCommand(config.mode, x, xd, err, u_a, u_d, u_a + u_d, bool((u_d != 0).any()), barrier)
 
 
 def _barrier(u_nom, x, velocity, xd, report, axis_a, config):
@@ -376,7 +376,7 @@ def _tilt_rate(tilt: np.ndarray, axis_rate: np.ndarray) -> np.ndarray:
     orthogonal, so the least-squares solution is one projection per column.
     """
     j = axis_jacobian(tilt)
-    return (j.T @ axis_rate) / np.maximum(np.sum(j * j, axis=0), 1e-300)
+    return (j.T @ axis_rate) / np.maximum((j * j).sum(axis=0), 1e-300)
 
 
 def _body(x: np.ndarray) -> BodyState:

@@ -154,7 +154,15 @@ class StagePose:
     @classmethod
     def from_vector(cls, x) -> StagePose:
         x = check_vector(x, "x", 5)
-        return cls(x[:3], x[3:])
+        return cls._of_state(x)
+
+    @classmethod
+    def _of_state(cls, x: np.ndarray) -> StagePose:
+        """The pose of a finite float64 5-vector (a stage's own state): ``from_vector`` without its checks."""
+        pose = object.__new__(cls)
+        object.__setattr__(pose, "position_um", x[:3])
+        object.__setattr__(pose, "tilt_rad", x[3:])
+        return pose
 
 
 @dataclass(frozen=True)
@@ -306,6 +314,7 @@ class SyntheticStage:
         self._status = "ok"
         self._rng = np.random.default_rng(seed)
         self._t = self.clock()
+        self._lag_dt, self._lag = math.nan, (0.0, 0.0, 0.0, 0.0)
 
     def _quantize(self, x: np.ndarray) -> np.ndarray:
         return (x / self._resolution).round() * self._resolution
@@ -317,7 +326,9 @@ class SyntheticStage:
         if dt <= 0:
             return
         self._t = now
-        f_pv, f_vv, b_p, b_v = first_order_lag(dt, self.lag_s)
+        if dt != self._lag_dt:  # the steps of a run are alike: the discretisation is computed once per interval length
+            self._lag_dt, self._lag = dt, first_order_lag(dt, self.lag_s)
+        f_pv, f_vv, b_p, b_v = self._lag
         x = self._x + f_pv * self._v + b_p * self._cmd
         self._v = f_vv * self._v + b_v * self._cmd
         if self.disturbance_um_s > 0:
@@ -331,12 +342,12 @@ class SyntheticStage:
 
     def read_state(self) -> StageReading:
         self._follow_clock()
-        return StageReading(StagePose.from_vector(self._quantize(self._x)), self._v.copy(), self._status)
+        return StageReading(StagePose._of_state(self._quantize(self._x)), self._v.copy(), self._status)
 
     def true_pose(self) -> StagePose:
         """Where the stage really holds b (the simulation's ground truth; :meth:`read_state` reports it to the resolution)."""
         self._follow_clock()
-        return StagePose.from_vector(self._x)
+        return StagePose._of_state(self._x)
 
     def command(self, velocity_um_s, tilt_rate_rad_s) -> StageReading:
         self._follow_clock()

@@ -104,8 +104,8 @@ def quaternion_from_to(src, dst) -> tuple[float, float, float, float]:
     :math:`d = -s` the rotation is a half turn about an axis perpendicular to :math:`s`.
     (Plain floats: the scene is drawn at every step.)
     """
-    sx, sy, sz = (float(v) for v in src)
-    dx, dy, dz = (float(v) for v in dst)
+    sx, sy, sz = map(float, src)
+    dx, dy, dz = map(float, dst)
     ns = math.sqrt(sx * sx + sy * sy + sz * sz)
     nd = math.sqrt(dx * dx + dy * dy + dz * dz)
     sx, sy, sz, dx, dy, dz = sx / ns, sy / ns, sz / ns, dx / nd, dy / nd, dz / nd
