@@ -370,7 +370,7 @@ def run(
         if timings is not None:
             timings["source"] = timings.get("source", 0.0) + clock() - t0
         for s, fn in stages:
-            if any(t in step.messages for t in s.reads):
+            if not step.messages.keys().isdisjoint(s.reads):
                 t0 = clock()
                 step = step.with_outputs(s, fn(step))
                 if timings is not None:

@@ -39,6 +39,7 @@ velocity disturbance.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -70,6 +71,7 @@ __all__ = [
 PLANTS = ("velocity", "force")
 
 
+@functools.lru_cache(maxsize=256)  # a run's steps take few distinct interval lengths (float differences of step times)
 def first_order_lag(dt_s: float, lag_s: float) -> tuple[float, float, float, float]:
     r"""The exact discretisation of :math:`\tau \dot v + v = u` over ``dt_s`` with ``u`` held constant.
 
@@ -314,7 +316,6 @@ class SyntheticStage:
         self._status = "ok"
         self._rng = np.random.default_rng(seed)
         self._t = self.clock()
-        self._lag_dt, self._lag = math.nan, (0.0, 0.0, 0.0, 0.0)
 
     def _quantize(self, x: np.ndarray) -> np.ndarray:
         return (x / self._resolution).round() * self._resolution
@@ -326,9 +327,7 @@ class SyntheticStage:
         if dt <= 0:
             return
         self._t = now
-        if dt != self._lag_dt:  # the steps of a run are alike: the discretisation is computed once per interval length
-            self._lag_dt, self._lag = dt, first_order_lag(dt, self.lag_s)
-        f_pv, f_vv, b_p, b_v = self._lag
+        f_pv, f_vv, b_p, b_v = first_order_lag(dt, self.lag_s)
         x = self._x + f_pv * self._v + b_p * self._cmd
         self._v = f_vv * self._v + b_v * self._cmd
         if self.disturbance_um_s > 0:

@@ -132,15 +132,16 @@ def geometry_source(scenario: ServoScenario, stage: StageDriver, clock: Simulate
         lost_b = any(t0 <= t_s < t1 for t0, t1 in scenario.dropouts_s)
         measured = [name for name in truth.objects if not (name == "b" and lost_b)]
         # one draw for the step: the same numbers as normal(0, noise, 3) for each end centre, then its axis, object by object
-        draws = (0.0 + scales[len(measured)] * rng.standard_normal(6 * len(measured))).reshape(-1, 2, 3)
+        draws = iter((0.0 + scales[len(measured)] * rng.standard_normal(6 * len(measured))).tolist())
         raw = {}
         for name, pose in truth.objects.items():
             if name not in measured:
                 raw[name] = ObjectPose(None, None, pose.diameter_um, "missing")
                 continue
-            d_center, d_axis = draws[measured.index(name)]
-            axis = pose.axis + d_axis
-            raw[name] = ObjectPose(pose.end_center_um + d_center, axis / math.sqrt(axis.dot(axis)), pose.diameter_um, "ok", cov)
+            center = tuple(c + next(draws) for c in pose.end_center_um)
+            axis = [d + next(draws) for d in pose.axis]
+            norm = math.sqrt(np.dot(axis, axis))  # np.linalg.norm's
+            raw[name] = ObjectPose(center, tuple(d / norm for d in axis), pose.diameter_um, "ok", cov)
         yield Step(k, t_ns, {"/truth": truth, "/pose/raw": PosesMessage(t_ns, k, raw)})
 
 
@@ -404,7 +405,7 @@ def run_servo(
 
             def sink(step: Step) -> None:
                 monitor(step)
-                if step.frame % scenario.image_every:
+                if step.frame % scenario.image_every and not step.messages.keys().isdisjoint(IMAGE_TOPICS):
                     step = step.without(IMAGE_TOPICS)
                 writer.write_step(step)
                 bar.update()
