@@ -208,9 +208,11 @@ def pose_cylinder(end_center_um: tuple[float, ...], axis: tuple[float, ...], dia
     Cached: a part that stands still (a's true pose) is the same cylinder at
     every step, built and checked once.  The cylinder is shared: read it, never change its arrays.
     """
+    import numpy as np
+
     from pipeline.collision import Cylinder
 
-    return Cylinder(end_center_um, axis, diameter_um)
+    return Cylinder(np.asarray(end_center_um), np.asarray(axis), diameter_um)
 
 
 def _pure(fn: Callable[..., Any]) -> Callable[..., Callable[[Step], Any]]:

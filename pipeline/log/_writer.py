@@ -57,13 +57,14 @@ default level 3 reaches about a fifth of that for a few percent better ratio
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import importlib.metadata
 import json
 import signal
 import sys
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import foxglove
@@ -190,7 +191,7 @@ class RunWriter:
         else:
             options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=compression_level)
         self._mcap = foxglove.open_mcap(self.path, allow_overwrite=overwrite, context=self._context, writer_options=options)
-        self._channels: dict[str, object] = {}
+        self._loggers: dict[str, Callable[[object, int], None]] = {}
         self._image_kinds: dict[str, str] = {}
         self._last_t_ns: int | None = None
         self._closing = False
@@ -306,11 +307,15 @@ class RunWriter:
         return CompressedImage(timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", data=image.data, format=image.format)
 
     def _log(self, topic: str, message, log_time_ns: int) -> None:
-        channel = self._channels.get(topic)
-        if channel is None:
+        log = self._loggers.get(topic)
+        if log is None:
             compressed = self._image_kinds.get(topic) == "compressed"
-            channel = self._channels[topic] = _channel(topic, self._context, compressed=compressed)
-        channel.log(_payload(message), log_time=log_time_ns)
+            channel = _channel(topic, self._context, compressed=compressed)
+            # a JSON channel's bytes go straight to the SDK's channel (foxglove.Channel.log only dispatches on the type)
+            log = self._loggers[topic] = (
+                functools.partial(_log_json, channel.base.log) if isinstance(channel, foxglove.Channel) else _log_typed(channel)
+            )
+        log(message, log_time_ns)
 
 
 # -- what a step's messages become (also the payloads ``microservo bench log`` times) --------
@@ -338,6 +343,15 @@ def _small_messages(step: Step, time_base_ns: int = 0) -> list[tuple[str, object
     if poses is not None or "/collision" in m or "/control" in m:
         small["/scene"] = scene_update(poses, m.get("/collision"), m.get("/control"), log_time)
     return [(topic, small[topic]) for topic in TOPICS if topic in small]
+
+
+def _log_json(base_log, message: Record, log_time_ns: int) -> None:
+    base_log(_payload(message), log_time_ns, None)
+
+
+def _log_typed(channel):
+    """``log(message, log_time_ns)`` of a typed channel (images, overlays, scene, transforms)."""
+    return lambda message, log_time_ns: channel.log(message, log_time=log_time_ns)
 
 
 def _payload(message):
