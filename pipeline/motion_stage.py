@@ -333,7 +333,7 @@ class SyntheticStage:
         if self.disturbance_um_s > 0:
             self._v[:3] += self._rng.normal(0.0, self.disturbance_um_s, 3)
         at_limit = (x < self._lo) | (x > self._hi)
-        if np.any(at_limit):
+        if at_limit.any():
             x = np.clip(x, self._lo, self._hi)
             self._v[at_limit] = 0.0
             self._status = "limit"
@@ -352,7 +352,7 @@ class SyntheticStage:
         self._follow_clock()
         cmd = np.concatenate([np.asarray(velocity_um_s, float).reshape(3), np.asarray(tilt_rate_rad_s, float).reshape(2)])
         status = "ok"
-        if not np.all(np.isfinite(cmd)):
+        if not np.isfinite(cmd).all():
             cmd = np.zeros(5)
             status = "invalid_command"
         clipped = np.minimum(np.maximum(cmd, -self._max_rate), self._max_rate)  # np.clip, without its dispatch

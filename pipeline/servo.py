@@ -243,7 +243,8 @@ class TruthMonitor:
                 s.longest_contact_steps = max(s.longest_contact_steps, self._run)
             else:
                 self._run = 0
-            err = float(np.linalg.norm(np.asarray(b.end_center_um) - self.desired_c))
+            offset = np.asarray(b.end_center_um) - self.desired_c
+            err = math.sqrt(offset.dot(offset))  # np.linalg.norm's
             ang = math.degrees(math.acos(max(-1.0, min(1.0, float(np.asarray(b.axis) @ self.desired_d)))))
             s.final_position_error_um, s.final_angle_error_deg = err, ang
             if err <= 1.0 and ang <= 0.01:
