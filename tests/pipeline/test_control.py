@@ -124,3 +124,20 @@ def test_config_rejects_bad_fields():
         ControlConfig(mode="fast")
     with pytest.raises(ValueError, match="k_pp"):
         ControlConfig(k_pp=np.ones(4))
+
+
+def test_the_stage_hands_the_report_apart_to_the_safety_filter_only():
+    # b 200 µm above a's end disk, its goal deep inside a: the attraction alone moves it down at 0.3 * 5200 µm/s,
+    # past the barrier's -alpha h = -5 * (200 - 30) µm/s, so the avoid mode's filter must act on the report apart,
+    # and the detach mode (which reads no report apart) commands the attraction itself
+    b = ObjectPose((0, 0, 200), (0, 0, 1), 4000.0, "ok", velocity_um_s=(0, 0, 0), axis_rate_per_s=(0, 0, 0))
+    report = detect(Cylinder((0, 0, 0), DA, 4000), Cylinder((0, 0, 200), (0, 0, 1), 4000))
+    assert not report.contact
+    step = Step(0, 0, {"/pose/filtered": PosesMessage(0, 0, {"a": A_POSE, "b": b}),
+                       "/collision": CollisionMessage.from_report(report, t_ns=0, frame=0, diameter_a_um=4000.0)})
+    goal = {"desired_end_center_um": (0.0, 0.0, -5000.0), "desired_axis": (0.0, 0.0, 1.0), "stage_lag_s": 0.0,
+            "avoid_margin_um": 30.0, "avoid_rate_per_s": 5.0}
+    avoid = ControlStage(mode="avoid", **goal)(step)
+    assert avoid.barrier_active and avoid.u[2] == pytest.approx(-5.0 * 170.0)  # on the barrier: g . u = -alpha h
+    detach = ControlStage(mode="detach", **goal)(step)
+    assert not detach.barrier_active and not detach.detach_active and detach.u[2] == pytest.approx(-0.3 * 5200.0)
