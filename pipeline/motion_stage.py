@@ -39,9 +39,10 @@ velocity disturbance.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -70,6 +71,7 @@ __all__ = [
 PLANTS = ("velocity", "force")
 
 
+@functools.lru_cache(maxsize=256)  # a run's steps take few distinct interval lengths (float differences of step times)
 def first_order_lag(dt_s: float, lag_s: float) -> tuple[float, float, float, float]:
     r"""The exact discretisation of :math:`\tau \dot v + v = u` over ``dt_s`` with ``u`` held constant.
 
@@ -154,7 +156,15 @@ class StagePose:
     @classmethod
     def from_vector(cls, x) -> StagePose:
         x = check_vector(x, "x", 5)
-        return cls(x[:3], x[3:])
+        return cls._of_state(x)
+
+    @classmethod
+    def _of_state(cls, x: np.ndarray) -> StagePose:
+        """The pose of a finite float64 5-vector (a stage's own state): ``from_vector`` without its checks."""
+        pose = object.__new__(cls)
+        object.__setattr__(pose, "position_um", x[:3])
+        object.__setattr__(pose, "tilt_rad", x[3:])
+        return pose
 
 
 @dataclass(frozen=True)
@@ -308,7 +318,7 @@ class SyntheticStage:
         self._t = self.clock()
 
     def _quantize(self, x: np.ndarray) -> np.ndarray:
-        return np.round(x / self._resolution) * self._resolution
+        return (x / self._resolution).round() * self._resolution
 
     def _follow_clock(self) -> None:
         """Move from the last call's time to the clock's: the lagged velocity moves the pose, limits apply."""
@@ -323,7 +333,7 @@ class SyntheticStage:
         if self.disturbance_um_s > 0:
             self._v[:3] += self._rng.normal(0.0, self.disturbance_um_s, 3)
         at_limit = (x < self._lo) | (x > self._hi)
-        if np.any(at_limit):
+        if at_limit.any():
             x = np.clip(x, self._lo, self._hi)
             self._v[at_limit] = 0.0
             self._status = "limit"
@@ -331,26 +341,27 @@ class SyntheticStage:
 
     def read_state(self) -> StageReading:
         self._follow_clock()
-        return StageReading(StagePose.from_vector(self._quantize(self._x)), self._v.copy(), self._status)
+        return StageReading(StagePose._of_state(self._quantize(self._x)), self._v.copy(), self._status)
 
     def true_pose(self) -> StagePose:
         """Where the stage really holds b (the simulation's ground truth; :meth:`read_state` reports it to the resolution)."""
         self._follow_clock()
-        return StagePose.from_vector(self._x)
+        return StagePose._of_state(self._x)
 
     def command(self, velocity_um_s, tilt_rate_rad_s) -> StageReading:
         self._follow_clock()
         cmd = np.concatenate([np.asarray(velocity_um_s, float).reshape(3), np.asarray(tilt_rate_rad_s, float).reshape(2)])
         status = "ok"
-        if not np.all(np.isfinite(cmd)):
+        if not np.isfinite(cmd).all():
             cmd = np.zeros(5)
             status = "invalid_command"
-        clipped = np.clip(cmd, -self._max_rate, self._max_rate)
-        if status == "ok" and np.any(clipped != cmd):
+        clipped = np.minimum(np.maximum(cmd, -self._max_rate), self._max_rate)  # np.clip, without its dispatch
+        if status == "ok" and (clipped != cmd).any():
             status = "saturated"
         self._cmd = clipped
         self._status = status
-        return replace(self.read_state(), velocity=clipped.copy())
+        reading = self.read_state()
+        return StageReading(reading.pose, clipped.copy(), reading.status)
 
     def stop(self) -> None:
         self._follow_clock()

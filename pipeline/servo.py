@@ -25,10 +25,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from pipeline._params import as_section
-from pipeline.collision import CollisionReport, Cylinder, detect
+from pipeline.collision import CollisionReport, detect
 from pipeline.control import MODES, ControlConfig
-from pipeline.loop import PLANT, Step, build_stages, effective_config, run
-from pipeline.messages import ObjectPose, PosesMessage
+from pipeline.loop import PLANT, Step, build_stages, effective_config, pose_cylinder, run
+from pipeline.messages import OBJECTS, ObjectPose, PosesMessage
 from pipeline.motion_stage import (
     PLANTS,
     MotionStageStep,
@@ -124,18 +124,24 @@ def geometry_source(scenario: ServoScenario, stage: StageDriver, clock: Simulate
     synthetic stage's) is set to each step's time first.
     """
     rng = np.random.default_rng(scenario.seed)
-    cov = np.diag([scenario.pose_noise_um**2] * 3 + [scenario.axis_noise**2] * 3).ravel()
+    noise = [scenario.pose_noise_um] * 3 + [scenario.axis_noise] * 3
+    cov = tuple(np.diag(np.square(noise)).ravel().tolist())
+    scales = {n: np.tile(noise, n) for n in range(len(OBJECTS) + 1)}
     for truth in _truths(scenario, stage, clock):
         k, t_ns, t_s = truth.frame, truth.t_ns, truth.frame * scenario.dt_s
+        lost_b = any(t0 <= t_s < t1 for t0, t1 in scenario.dropouts_s)
+        measured = [name for name in truth.objects if not (name == "b" and lost_b)]
+        # one draw for the step: the same numbers as normal(0, noise, 3) for each end centre, then its axis, object by object
+        draws = iter((0.0 + scales[len(measured)] * rng.standard_normal(6 * len(measured))).tolist())
         raw = {}
         for name, pose in truth.objects.items():
-            lost = name == "b" and any(t0 <= t_s < t1 for t0, t1 in scenario.dropouts_s)
-            if lost:
+            if name not in measured:
                 raw[name] = ObjectPose(None, None, pose.diameter_um, "missing")
                 continue
-            center = np.asarray(pose.end_center_um) + rng.normal(0.0, scenario.pose_noise_um, 3)
-            axis = np.asarray(pose.axis) + rng.normal(0.0, scenario.axis_noise, 3)
-            raw[name] = ObjectPose(center, axis / np.linalg.norm(axis), pose.diameter_um, "ok", cov)
+            center = tuple(c + next(draws) for c in pose.end_center_um)
+            axis = [d + next(draws) for d in pose.axis]
+            norm = math.sqrt(np.dot(axis, axis))  # np.linalg.norm's
+            raw[name] = ObjectPose(center, tuple(d / norm for d in axis), pose.diameter_um, "ok", cov)
         yield Step(k, t_ns, {"/truth": truth, "/pose/raw": PosesMessage(t_ns, k, raw)})
 
 
@@ -226,7 +232,7 @@ class TruthMonitor:
         truth = step.messages.get("/truth")
         if truth is not None:
             a, b = truth.objects["a"], truth.objects["b"]
-            report = detect(Cylinder(a.end_center_um, a.axis, a.diameter_um), Cylinder(b.end_center_um, b.axis, b.diameter_um))
+            report = detect(pose_cylinder(a.end_center_um, a.axis, a.diameter_um), pose_cylinder(b.end_center_um, b.axis, b.diameter_um))
             s.min_clearance_um = min(s.min_clearance_um, report.clearance_um)
             if report.contact:
                 s.contact_steps += 1
@@ -237,7 +243,8 @@ class TruthMonitor:
                 s.longest_contact_steps = max(s.longest_contact_steps, self._run)
             else:
                 self._run = 0
-            err = float(np.linalg.norm(np.asarray(b.end_center_um) - self.desired_c))
+            offset = np.asarray(b.end_center_um) - self.desired_c
+            err = math.sqrt(offset.dot(offset))  # np.linalg.norm's
             ang = math.degrees(math.acos(max(-1.0, min(1.0, float(np.asarray(b.axis) @ self.desired_d)))))
             s.final_position_error_um, s.final_angle_error_deg = err, ang
             if err <= 1.0 and ang <= 0.01:
@@ -399,7 +406,7 @@ def run_servo(
 
             def sink(step: Step) -> None:
                 monitor(step)
-                if step.frame % scenario.image_every:
+                if step.frame % scenario.image_every and not step.messages.keys().isdisjoint(IMAGE_TOPICS):
                     step = step.without(IMAGE_TOPICS)
                 writer.write_step(step)
                 bar.update()
