@@ -140,12 +140,26 @@ class CollisionReport:
         return _params(self.deltas)
 
     @classmethod
-    def _from_kernel(cls, **fields) -> CollisionReport:
-        # detect()'s fast path: fields already validated and typed by the kernel, so skip
-        # the frozen dataclass's per-field object.__setattr__ (a third of a query's time)
+    def _from_kernel(cls, case: int, contact: bool, clearance_um: float, fa: int, fb: int, vectors: np.ndarray) -> CollisionReport:
+        # detect()'s fast path: the kernel's values are valid and typed, so no frozen-dataclass
+        # __init__ (its per-field object.__setattr__ was a third of a query); the array fields
+        # are views of ``vectors`` (_VECTOR_FIELDS), cut when first read (__getattr__)
         report = object.__new__(cls)
-        report.__dict__.update(fields)
+        object.__setattr__(report, "__dict__", {
+            "case": case, "contact": contact, "clearance_um": clearance_um,
+            "feature_a": FEATURE_NAMES[fa], "feature_b": FEATURE_NAMES[fb], "_vectors": vectors,
+        })
         return report
+
+    def __getattr__(self, name: str):
+        # reached only for a field not in __dict__: one of _from_kernel's array fields, not yet read
+        cut = _VECTOR_FIELDS.get(name)
+        vectors = self.__dict__.get("_vectors")
+        if cut is None or vectors is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = None if name == "contact_point_um" and not self.contact else vectors[cut]
+        self.__dict__[name] = value
+        return value
 
     def to_dict(self) -> dict:
         """JSON-ready fields: arrays become lists, the contact point ``None`` when apart."""
@@ -205,6 +219,17 @@ class BatchReport:
         )
 
 
+#: Where :meth:`CollisionReport._from_kernel`'s array fields lie in the kernel's vector output
+#: (:func:`_pair_packed`); ``contact_point_um`` is None when apart.
+_VECTOR_FIELDS = {
+    "contact_point_um": slice(0, 3),
+    "normal": slice(3, 6),
+    "witness_a_um": slice(6, 9),
+    "witness_b_um": slice(9, 12),
+    "deltas": slice(12, 12 + N_PARAMS),
+}
+
+
 def _params(deltas: np.ndarray) -> dict:
     return {name: v for name, v in zip(PARAM_NAMES, deltas.tolist()) if v == v}  # v == v: not NaN
 
@@ -230,26 +255,22 @@ def _pair(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, scra
 def _pair_packed(pa, pb, touch_tol, perp_tol, paper_literal):
     """:func:`_pair` for :func:`detect` on packed cylinders (centre, axis, diameter).
 
-    Returns one array: case, contact, clearance, feature a, feature b, then
-    the contact point, normal, witness a and witness b (3 each), then Δ1..Δ12.
+    Returns case, contact, clearance, feature a, feature b and one array:
+    the contact point, normal, witness a and witness b (3 each), then
+    Δ1..Δ12 (``_VECTOR_FIELDS``).
     """
-    out = np.empty(5 + 12 + N_PARAMS)
+    out = np.empty(12 + N_PARAMS)
     r = _pair(
         (pa[0], pa[1], pa[2]), (pa[3], pa[4], pa[5]), pa[6],
         (pb[0], pb[1], pb[2]), (pb[3], pb[4], pb[5]), pb[6],
-        touch_tol, perp_tol, paper_literal, np.empty(SCRATCH_LEN), out[17:],
+        touch_tol, perp_tol, paper_literal, np.empty(SCRATCH_LEN), out[12:],
     )
-    out[0] = r[0]
-    out[1] = 1.0 if r[1] else 0.0
-    out[2] = r[2]
-    out[3] = r[7]
-    out[4] = r[8]
     for j in range(3):
-        out[5 + j] = r[3][j]
-        out[8 + j] = r[4][j]
-        out[11 + j] = r[5][j]
-        out[14 + j] = r[6][j]
-    return out
+        out[j] = r[3][j]
+        out[3 + j] = r[4][j]
+        out[6 + j] = r[5][j]
+        out[9 + j] = r[6][j]
+    return r[0], r[1], r[2], r[7], r[8], out
 
 
 @njit(cache=True, parallel=True)
@@ -325,21 +346,7 @@ def detect(
     if touch_tol_um is not TOUCH_TOL_UM or perp_tol is not PERP_TOL:
         touch_tol_um, perp_tol = _check_tols(touch_tol_um, perp_tol)
     # an int, not a bool: numba dispatches bool arguments through its slow literal path
-    out = _pair_packed(a._packed, b._packed, touch_tol_um, perp_tol, int(bool(paper_literal)))
-    head = out[:5].tolist()
-    contact = head[1] != 0.0
-    return CollisionReport._from_kernel(
-        case=int(head[0]),
-        contact=contact,
-        clearance_um=head[2],
-        contact_point_um=out[5:8] if contact else None,
-        deltas=out[17:],
-        normal=out[8:11],
-        witness_a_um=out[11:14],
-        witness_b_um=out[14:17],
-        feature_a=FEATURE_NAMES[int(head[3])],
-        feature_b=FEATURE_NAMES[int(head[4])],
-    )
+    return CollisionReport._from_kernel(*_pair_packed(a._packed, b._packed, touch_tol_um, perp_tol, int(bool(paper_literal))))
 
 
 def detect_batch(

@@ -1,5 +1,9 @@
 """detect_batch and detect_many agree with detect."""
 
+import copy
+import dataclasses
+import pickle
+
 import numpy as np
 import pytest
 
@@ -23,6 +27,24 @@ def test_batch_equals_scalar_pair_by_pair():
         else:
             assert np.all(np.isnan(res.contact_point_um[k]))
         assert res[k].params == pytest.approx(r.params, rel=1e-9, abs=1e-6)
+        for name in ("normal", "witness_a_um", "witness_b_um"):
+            np.testing.assert_allclose(getattr(res, name)[k], getattr(r, name), rtol=1e-9, atol=1e-6, err_msg=name)
+        assert (r.feature_a, r.feature_b) == (res[k].feature_a, res[k].feature_b)
+
+
+def test_detect_report_survives_copy_pickle_and_replace():
+    # detect's report cuts its arrays from the kernel's output when first read: a copy, a
+    # pickle or a replace made before any read holds the same fields as the original
+    cfg = random_pairs(40, seed=22)
+    for k in range(40):
+        a, b = pair(cfg, k)
+        r = detect(a, b)
+        copies = [copy.copy(r), pickle.loads(pickle.dumps(r)), dataclasses.replace(r)]
+        for c in copies:
+            assert c.to_dict() == r.to_dict()
+        assert (r.contact_point_um is None) == (not r.contact)
+    with pytest.raises(AttributeError, match="no attribute 'clearance'"):
+        r.clearance  # noqa: B018 (the access is the test)
 
 
 def test_scalars_and_single_rows_broadcast():
