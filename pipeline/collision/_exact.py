@@ -84,6 +84,9 @@ _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may
 # is bracketed inside one of them whatever the rounding at the seam.
 _T_MAX = float(np.tan(np.radians(52.5)))
 _T_GRID = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)))  # 15 degree steps of x
+# each grid interval in 16 equal steps of x (row k from _T_GRID[k]), for the rescan of rims
+# that come close: a table, so that the rescan calls no trigonometric function either
+_T_FINE = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)[:-1, None] + np.linspace(0.0, 7.5, 17)))
 _GRID_MAX = _T_GRID.shape[0]
 #: Length of the work space signed_distance needs: quartic breaks, roots, samples and slopes.
 SCRATCH_LEN = 24 + 48 + 2 * _GRID_MAX
@@ -381,25 +384,24 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, l
     # rims apart by more than ra times half a step vary smoothly over one interval
     limit = min(limit, ra * half_step)
     cap = out.shape[0] - 1
+    g1 = _rimrim_gap(grid[0], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb) if limit >= 0.0 else 0.0
     for k in range(n - 1):
         if m >= cap:
             break
         f0 = f[k]
         f1 = f[k + 1]
+        # the gap at both ends of the interval, each grid point's computed once
+        g0 = g1
+        if limit >= 0.0:
+            g1 = _rimrim_gap(grid[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
         if f0 == 0.0:
             out[m] = grid[k]
             m += 1
             continue
-        near = limit >= 0.0 and (
-            min(_rimrim_gap(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb),
-                _rimrim_gap(grid[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)) - lip * half_step < limit
-        )
-        if near:
-            th0 = math.atan(grid[k])
-            th1 = math.atan(grid[k + 1])
+        if limit >= 0.0 and min(g0, g1) - lip * half_step < limit:
             tl, fl, dl = grid[k], f0, df[k]
             for j in range(1, 17):
-                tr = grid[k + 1] if j == 16 else math.tan(th0 + (th1 - th0) * j / 16.0)
+                tr = grid[k + 1] if j == 16 else _T_FINE[k, j]
                 fr, dr = _rimrim(tr, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
                 if m >= cap:
                     break
@@ -715,8 +717,12 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
 
 
 @njit(cache=True, error_model="numpy")
-def _sphere_newton(w, o, delta, da, ra, db, rb):
-    """Riemannian Newton descent of ``o`` on the unit sphere from ``w`` (``o(w) < 0``)."""
+def _sphere_newton(w, o, delta, da, ra, db, rb, stay):
+    """Riemannian Newton descent of ``o`` on the unit sphere from ``w`` (``o(w) < 0``).
+
+    ``stay``: stop at the first step that leaves the lune (that step's ``w``
+    is returned), where the minimum is likely on the lune's boundary.
+    """
     for _ in range(30):
         g, pa, npa, pb, npb = _grad(w, delta, da, ra, db, rb)
         if npa < _FEATURE_EPS or npb < _FEATURE_EPS:
@@ -744,9 +750,31 @@ def _sphere_newton(w, o, delta, da, ra, db, rb):
         if on > o:
             break
         w, o = wn, on
-        if lam * math.sqrt(x1 * x1 + x2 * x2) < _ROOT_TOL:
+        if lam * math.sqrt(x1 * x1 + x2 * x2) < _ROOT_TOL or (stay and not _in_lune(w, da, db)):
             break
     return w, o
+
+
+@njit(cache=True, error_model="numpy")
+def _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, stay):
+    """Newton inside the lune from the best candidate so far (``best < 0``, witnesses ``p``, ``q``, features ``fa``, ``fb``).
+
+    Starts from the primal direction q - p when it is a negative one (a face
+    or an edge point, where the best candidate may sit, is a kink of o).
+    Returns the best candidate, whether its witnesses certify it, and the
+    descent's end ``w`` (outside the lune when the minimum is on its boundary);
+    ``stay`` as in :func:`_sphere_newton`.
+    """
+    w = unit(sub(q, p))
+    o = _o(w, delta, da, ra, db, rb)
+    if not o < 0.0:
+        w, o = bw, best
+    w, o = _sphere_newton(w, o, delta, da, ra, db, rb, stay)
+    if o < best and _in_lune(w, da, db):
+        best, bw = o, w
+        ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
+        return best, bw, ok, p, q, fa, fb, w
+    return best, bw, False, p, q, fa, fb, w
 
 
 # ---------------------------------------------------------------------------
@@ -837,29 +865,28 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     if ok or (contact_only and best < 0.0):
         return -best, bw, p, q, fa, fb
 
-    # fast path: descend along each edge, then inside the lune, from negative starts
+    # fast path, from negative starts: Newton inside the lune, then descents along each
+    # edge (the one the interior descent left the lune through first), then inside again
     if nn > _PARALLEL_EPS:
-        best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw)
-        ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok or (contact_only and best < 0.0):
-            return -best, bw, p, q, fa, fb
-        best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw)
-        ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-        if ok or (contact_only and best < 0.0):
-            return -best, bw, p, q, fa, fb
+        a_first = True
         if best < 0.0:
-            # start from the primal direction q - p when it is a negative one (a
-            # face or an edge point, where the best candidate may sit, is a kink of o)
-            w = unit(sub(q, p))
-            o = _o(w, delta, da, ra, db, rb)
-            if not o < 0.0:
-                w, o = bw, best
-            w, o = _sphere_newton(w, o, delta, da, ra, db, rb)
-            if o < best and _in_lune(w, da, db):
-                best, bw = o, w
-                ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
-                if ok or (contact_only and best < 0.0):
-                    return -best, bw, p, q, fa, fb
+            best, bw, ok, p, q, fa, fb, w = _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, 1)
+            if ok:
+                return -best, bw, p, q, fa, fb
+            # left through B's side only: B's edge first
+            a_first = not (dot(w, db) < -_K_EPS and dot(w, da) <= _K_EPS)
+        for edge in range(2):
+            if (edge == 0) == a_first:
+                best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw)
+            else:
+                best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw)
+            ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
+            if ok or (contact_only and best < 0.0):
+                return -best, bw, p, q, fa, fb
+        if best < 0.0:
+            best, bw, ok, p, q, fa, fb, _ = _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, 0)
+            if ok:
+                return -best, bw, p, q, fa, fb
 
     # the full search: every critical point of every kind of feature pair, each
     # family skipped when a bound shows it cannot beat the best (see _rim_relevant)
