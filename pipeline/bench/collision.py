@@ -99,8 +99,12 @@ def run(args) -> int:
         ob.setTransform(fcl.Transform(rb, tb))
         return fcl.collide(oa, ob, request, fcl.CollisionResult())
 
-    ours = np.array([median_seconds(lambda k=k: detect(*cyl[k]), repeat=3, number=3, warmup=0) for k in range(args.scalar)])
-    peer = np.array([median_seconds(lambda k=k: fcl_query(k), repeat=3, number=3, warmup=0) for k in range(args.scalar)])
+    # pair by pair, one peer after the other: a change of the machine's load hits both alike
+    times = np.array([
+        [median_seconds(fn, repeat=3, number=3, warmup=0) for fn in (lambda k=k: detect(*cyl[k]), lambda k=k: fcl_query(k))]
+        for k in range(args.scalar)
+    ])
+    ours, peer = times[:, 0], times[:, 1]
     contact = np.array([detect(*c).contact for c in cyl])
     opt = np.array(
         [median_seconds(lambda k=k: detect_optimization(*cyl[k]), repeat=1, number=1, warmup=0) for k in range(args.optimization)]

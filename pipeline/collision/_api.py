@@ -228,6 +228,7 @@ _VECTOR_FIELDS = {
     "witness_b_um": slice(9, 12),
     "deltas": slice(12, 12 + N_PARAMS),
 }
+_N_VECTORS = 12 + N_PARAMS
 
 
 def _params(deltas: np.ndarray) -> dict:
@@ -252,14 +253,15 @@ def _pair(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, scra
 
 
 @njit(cache=True)
-def _pair_packed(pa, pb, touch_tol, perp_tol, paper_literal):
+def _pair_packed(pa, pb, touch_tol, perp_tol, paper_literal, out):
     """:func:`_pair` for :func:`detect` on packed cylinders (centre, axis, diameter).
 
-    Returns case, contact, clearance, feature a, feature b and one array:
+    Returns case, contact, clearance, feature a and feature b, and fills
+    ``out`` (shape (``_N_VECTORS``,), from the caller: an array handed back
+    from compiled code costs more than the whole search of most pairs) with
     the contact point, normal, witness a and witness b (3 each), then
     Δ1..Δ12 (``_VECTOR_FIELDS``).
     """
-    out = np.empty(12 + N_PARAMS)
     r = _pair(
         (pa[0], pa[1], pa[2]), (pa[3], pa[4], pa[5]), pa[6],
         (pb[0], pb[1], pb[2]), (pb[3], pb[4], pb[5]), pb[6],
@@ -270,7 +272,7 @@ def _pair_packed(pa, pb, touch_tol, perp_tol, paper_literal):
         out[3 + j] = r[4][j]
         out[6 + j] = r[5][j]
         out[9 + j] = r[6][j]
-    return r[0], r[1], r[2], r[7], r[8], out
+    return r[0], r[1], r[2], r[7], r[8]
 
 
 @njit(cache=True, parallel=True)
@@ -345,8 +347,10 @@ def detect(
         raise ValueError(f"b: expected a Cylinder, got {type(b).__name__}")
     if touch_tol_um is not TOUCH_TOL_UM or perp_tol is not PERP_TOL:
         touch_tol_um, perp_tol = _check_tols(touch_tol_um, perp_tol)
+    vectors = np.empty(_N_VECTORS)
     # an int, not a bool: numba dispatches bool arguments through its slow literal path
-    return CollisionReport._from_kernel(*_pair_packed(a._packed, b._packed, touch_tol_um, perp_tol, int(bool(paper_literal))))
+    case, contact, clearance_um, fa, fb = _pair_packed(a._packed, b._packed, touch_tol_um, perp_tol, int(bool(paper_literal)), vectors)
+    return CollisionReport._from_kernel(case, contact, clearance_um, fa, fb, vectors)
 
 
 def detect_batch(
