@@ -865,9 +865,15 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     if ok or (contact_only and best < 0.0):
         return -best, bw, p, q, fa, fb
 
+    # a point in both bodies at hand (no candidate separates them yet): they touch or
+    # overlap, no direction has o < 0, and the descents that look for one are skipped
+    overlap = best >= 0.0 and _overlap_shown(p, q, ca, da, ra, cb, db, rb)
+    if contact_only and overlap:
+        return -best, bw, p, q, fa, fb
+
     # fast path, from negative starts: Newton inside the lune, then descents along each
     # edge (the one the interior descent left the lune through first), then inside again
-    if nn > _PARALLEL_EPS:
+    if nn > _PARALLEL_EPS and not overlap:
         a_first = True
         if best < 0.0:
             best, bw, ok, p, q, fa, fb, w = _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, 1)
@@ -895,7 +901,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     samples = scratch[72 : 72 + _GRID_MAX]
     slopes = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
     cos_t = abs(dot(da, db))
-    overlap = _overlap_shown(p, q, ca, da, ra, cb, db, rb)
+    overlap = overlap or _overlap_shown(p, q, ca, da, ra, cb, db, rb)
     if contact_only and overlap:
         return -best, bw, p, q, fa, fb
     coeffs_b = _rim_axis_coeffs(cb, e1b, e2b, rb, ca, da)  # B's rim around A's axis
