@@ -128,7 +128,6 @@ def run(args) -> int:
 
     # 2. batch: pairs per second
     batch_cfg = {k: v[: args.pairs] for k, v in cfg.items()}
-    t_batch = median_seconds(lambda: detect_batch(**batch_cfg), repeat=3, number=1, warmup=1)
     loop_objs = [
         (fcl.CollisionObject(ga, fcl.Transform(*pa)), fcl.CollisionObject(gb, fcl.Transform(*pb)))
         for (ga, gb), (pa, pb) in zip(geoms[:n_fcl], poses[:n_fcl])
@@ -138,8 +137,11 @@ def run(args) -> int:
         for oa, ob in loop_objs:
             fcl.collide(oa, ob, request, fcl.CollisionResult())
 
-    t_fcl = median_seconds(fcl_loop, repeat=3, number=1, warmup=0)
-    t_contact = median_seconds(lambda: detect_batch(**batch_cfg, need="contact"), repeat=3, number=1, warmup=1)
+    # round by round, one after the other: a change of the machine's load hits all three alike
+    runs = (lambda: detect_batch(**batch_cfg), fcl_loop, lambda: detect_batch(**batch_cfg, need="contact"))
+    for fn in runs[::2]:
+        fn()  # warm up: the first pass over the inputs and outputs
+    t_batch, t_fcl, t_contact = np.median([[median_seconds(fn, repeat=1, number=1, warmup=0) for fn in runs] for _ in range(3)], axis=0)
     fcl_rate = n_fcl / t_fcl
     print_table(
         f"2. detect_batch, pairs per second ({args.pairs} pairs; python-fcl loop over {n_fcl} prebuilt pairs, collide only)",
