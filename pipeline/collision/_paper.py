@@ -47,7 +47,7 @@ PARAM_NAMES = tuple(f"delta{k}" for k in range(1, N_PARAMS + 1))
 _NAN = math.nan
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _z(x, y, da):
     """Third component of ``x cross y`` in the projection frame."""
     return dot(cross(x, y), da)

@@ -13,38 +13,38 @@ from numba import njit
 __all__ = ["add", "sub", "scale", "dot", "cross", "norm", "unit", "reject", "perp_basis", "clamp_disk", "axpy"]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def sub(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def scale(a, s):
     return (a[0] * s, a[1] * s, a[2] * s)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def axpy(s, x, y):
     """``s * x + y``."""
     return (s * x[0] + y[0], s * x[1] + y[1], s * x[2] + y[2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def norm(a):
     n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
     if n < 1e-100:
@@ -57,7 +57,7 @@ def norm(a):
     return n
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def unit(a):
     """``a / |a|``, or the zero vector when ``a`` is zero."""
     n = norm(a)
@@ -66,7 +66,7 @@ def unit(a):
     return (a[0] / n, a[1] / n, a[2] / n)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def reject(v, d):
     """Component of ``v`` perpendicular to the unit vector ``d``: ``v - (v.d) d``."""
     s = v[0] * d[0] + v[1] * d[1] + v[2] * d[2]
@@ -87,7 +87,7 @@ def perp_basis(d):
     return e1, e2
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def clamp_disk(v, r):
     """``v`` shortened to length ``r`` if it is longer."""
     n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
