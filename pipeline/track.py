@@ -732,8 +732,8 @@ def _refiltered(tracker: Tracker, part: list, statuses: list[str]) -> tuple[np.n
             rerun._start(*h[3])
         else:
             rerun._predict(None)
-            if status == "ok":
-                rerun._update(*h[3], rerun._nis(*h[3])[1])
+            if status == "ok":  # the stage layout is linear: its Jacobian at the prediction is the update's
+                rerun._update(*h[3], rerun.layout.measure(rerun._filter.x, rerun._stage[0]))
         xs.append(rerun._filter.x.copy())
         ps.append(rerun._filter.P.copy())
         qs.append(rerun._filter.Q.copy())
