@@ -226,6 +226,8 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
                 stage = np.array([float(row[col[c]]) for c in STAGE_COLUMNS])
             except ValueError:
                 stage = None
+            if stage is not None and not np.isfinite(stage).all():  # "nan", "inf": numbers to float(), no position
+                stage = None
         if t_ns is None:
             entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer"))
             continue
@@ -237,7 +239,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
             entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "missing_image", f"{lost[0]} does not exist"))
             continue
         if has_stage and stage is None:
-            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, None, "bad_row", f"row {k + 2}: stage columns are not numbers"))
+            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, None, "bad_row", f"row {k + 2}: stage columns are not finite numbers"))
             continue
         last_t = t_ns
         entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "ok"))

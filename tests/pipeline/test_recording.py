@@ -50,6 +50,19 @@ def test_a_clean_recording_reads_back(rec):
     assert frames[2].t_ns == 200_000_000
 
 
+def test_a_stage_cell_that_is_nan_or_text_skips_its_row_and_names_it(rec):
+    # a camera program writes "nan" when the stage did not answer; float() takes it, the stage position is none
+    rows = _rows(rec)
+    header = rows[0]
+    rows[2][header.index("stage_y_um")] = "nan"
+    rows[4][header.index("stage_z_um")] = "abc"
+    _write_rows(rec, rows)
+    r = open_recording(rec)
+    assert [f.status for f in r.frames] == ["ok", "bad_row", "ok", "bad_row", "ok"]
+    assert r.frames[1].detail == "row 3: stage columns are not finite numbers" and r.frames[3].detail.startswith("row 5: ")
+    assert all(np.isfinite(f.stage_um).all() for f in r.frames if f.status == "ok")
+
+
 def test_each_bad_frame_gets_its_own_status(rec):
     rows = _rows(rec)
     (rec / rows[1][1]).unlink()  # frame 0: image missing
