@@ -34,9 +34,11 @@ lag); the frames with mutual blocking (truth: the other part hides some of a
 part's limbs or its end in a view) on their own, including how many are
 worse than 3x the targets without a status saying so (must be none).
 
-``--servo-log RUN.mcap`` judges the same ratios against the truth of a servo
-run instead (``microservo servo`` writes one): b's filtered poses as the loop
-logged them, and smoothed afterwards by the same track over the log.
+``--servo-log RUN.mcap`` judges the same ratios against the truth of a run's
+log instead (``microservo servo`` writes one, ``process`` of a recording with
+``truth.csv`` too): the filtered poses as the run logged them, smoothed
+afterwards by the same track over the log, each part under the label of
+what its filter knew.
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--frames", type=int, default=75, help="frames per sequence (default 75, 1.5 s at 50 Hz)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sequences (default 0)")
     parser.add_argument("--servo-log", metavar="RUN.mcap", default=None,
-                        help="judge the filter and smoother against the truth of this servo run instead of rendering sequences")
+                        help="judge the filter and smoother against the truth of this log (servo, or process with truth) instead")
     add_harsh_arguments(parser)
 
 
@@ -463,9 +465,10 @@ def _judge_servo_log(path) -> int:
     re-run over its ``/pose/raw`` and ``/stage`` with ``keep_history``.  A
     step's motion is b's true one: standing (below 1 µm/s), accelerating
     (above 2000 µm/s², from the second difference of the truth, a detach
-    push) or steady.  a is judged as its filter knew it: fixed to the
-    platform (``track.a_fixed``: its commands are known, all zero) or from
-    the images alone.
+    push) or steady.  Each part is judged as its filter knew it: a fixed to
+    the platform (``track.a_fixed``: its commands are known, all zero) or
+    from the images alone, b by the run's ``track.driven`` (the commands,
+    the recorded stage positions, or the images alone) and that row's targets.
     """
     from pipeline.log import open_run
     from pipeline.loop import stage as registry_stage
@@ -473,15 +476,17 @@ def _judge_servo_log(path) -> int:
     from pipeline.track import TrackStage
 
     run = open_run(path)
-    track = TrackStage(**{**stage_params(run.config, registry_stage("track")), "keep_history": True})
-    steps = list(run.steps(["/truth", "/pose/raw", "/pose/filtered", "/stage"]))
+    params = stage_params(run.config, registry_stage("track"))
+    track = TrackStage(**{**params, "keep_history": True})
+    steps = list(run.steps(["/truth", "/pose/raw", "/pose/filtered"] + (["/stage"] if "/stage" in run.topics else [])))
     for before, step in zip([None, *steps], steps):
         previous = {"/stage": before.messages["/stage"]} if before is not None and "/stage" in before.messages else {}
         track(dataclasses.replace(step.without(["/pose/filtered"]), previous=previous))
     smoothed = track.smoothed()
-    dt = run.config["track"]["dt_s"]
-    a_fixed = bool(run.config["track"].get("a_fixed", False))
-    labels = {"a": "fixed model" if a_fixed else "images alone", "b": "commands known"}
+    dt = params["dt_s"]
+    a_fixed = params["a_fixed"]
+    b_label = next(label for label, (driven, _) in FILTERS.items() if driven == params["driven"])
+    labels = {"a": "fixed model" if a_fixed else "images alone", "b": b_label}
     truth = np.array([st.messages["/truth"].objects["b"].end_center_um for st in steps])
     speed = np.linalg.norm(np.gradient(truth, dt, axis=0), axis=1)
     accel = np.linalg.norm(np.gradient(np.gradient(truth, dt, axis=0), dt, axis=0), axis=1)
@@ -507,10 +512,13 @@ def _judge_servo_log(path) -> int:
 
     a_rows = [r for r in rows if r["name"] == "a"]
     b_rows = [r for r in rows if r["name"] == "b"]
-    table = _ratio_rows(a_rows, labels["a"], TARGETS_STAGE if a_fixed else TARGETS_IMAGES, ("standing",))
-    table += _ratio_rows(b_rows, labels["b"], TARGETS_STAGE)
-    for row in table:
-        row[0] = row[0].replace(f"{labels['a']}: standing", f"a (standing, {labels['a']})").replace("commands known:", "b (commands known):")
+    a_table = _ratio_rows(a_rows, labels["a"], TARGETS_STAGE if a_fixed else TARGETS_IMAGES, ("standing",))
+    b_table = _ratio_rows(b_rows, b_label, TARGETS_IMAGES if b_label == "images alone" else TARGETS_STAGE)
+    for row in a_table:
+        row[0] = row[0].replace(f"{labels['a']}: standing", f"a (standing, {labels['a']})")
+    for row in b_table:
+        row[0] = row[0].replace(f"{b_label}:", f"b ({b_label}):")
+    table = a_table + b_table
     counts = {m: sum(1 for r in b_rows if r["motion"] == m) for m in MOTIONS}
     print_table(f"{path}: filtered (the loop's) and smoothed errors / raw error against the run's truth; b's steps: "
                 + ", ".join(f"{m} {n}" for m, n in counts.items()), _RATIO_HEADER, table)

@@ -43,6 +43,14 @@ def test_bench_accuracy_judges_a_servo_log_by_motion(capsys, tmp_path):
     assert "a (standing, fixed model), position" in out and "b (commands known): steady, position" in out  # servo: a is fixed
 
 
+def test_bench_accuracy_judges_a_process_log_by_what_its_filters_knew(capsys, run_logs):
+    # the sample recording has truth.csv but no stage columns: both parts are tracked from the images alone
+    assert main(["bench", "accuracy", "--servo-log", str(run_logs("process"))]) == 0
+    out = capsys.readouterr().out
+    assert "a (standing, images alone), position" in out and "b (images alone): accelerating, position" in out
+    assert "commands known" not in out and "fixed model" not in out
+
+
 @pytest.mark.slow
 def test_bench_accuracy_prints_the_three_filters_with_the_oracle(capsys):
     assert main(["bench", "accuracy", "--sequences", "3", "--blocking", "0", "--frames", "6"]) == 0
