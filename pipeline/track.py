@@ -50,16 +50,23 @@ a's end in both views the track keeps a where it was instead of losing it.
 
 **From images alone** (a, and b without an input): filterpy's
 :class:`~filterpy.kalman.IMMEstimator` on the state
-:math:`(p, \dot p, \ddot p, d, \dot d, \ddot d)` of a constant-velocity
-model (white acceleration ``accel_um_s2``; it carries the acceleration
-along unused) and two constant-acceleration models, one with a slow move's
-white jerk (``jerk_um_s3``) and one with a fast manoeuvre's
-(``fast_jerk_um_s3``), switching with probability ``switch_probability``
-per step.  One setting serves a part standing still and a steady move (the
-CV model, whose small noise averages many frames), an accelerating one (the
-slow CA model follows it without lag and still averages) and a fast one
-(the fast CA model: without it, a move faster than the slow model's noise
-admits is rejected by the gate and the track restarts again and again).
+:math:`(p, \dot p, \ddot p, d, \dot d, \ddot d)` of four models: constant
+velocity (white acceleration ``accel_um_s2``; it carries the acceleration
+along unused); two constant-acceleration models under a continuous white
+jerk (:func:`_white_jerk`), a slow move's (``jerk_um_s3``) and a fast
+manoeuvre's (``fast_jerk_um_s3``); and the stage's lag (Singer's model:
+the acceleration dies out with ``stage_lag_s``, as a stage with a
+first-order velocity lag approaches a new commanded velocity).  A model is
+left with probability ``switch_probability`` per step; the lag model is
+entered with ``lag_entry_probability`` and left with
+``lag_exit_probability``.  One setting serves a part standing still and a
+steady move (the CV model, whose small noise averages many frames), a move
+from rest (the lag model follows the stage's approach to its speed, which
+the CV model would take for its velocity and keep for twenty frames), an
+accelerating one (the slow CA model follows it without lag and still
+averages) and a fast one (the fast CA model: without it, a move faster than
+the slow model's noise admits is rejected by the gate and the track
+restarts again and again).
 
 Gating: a measurement whose squared Mahalanobis distance from the
 prediction :math:`y^T S^{-1} y` (the IMM's: from the nearest of its models'
@@ -80,7 +87,9 @@ first 10 frames were filtered with ``stage_noise_um``: kept, it let those
 frames' estimates be their raw measurements).  The
 IMM: a two-filter smoother, the forward IMM's estimate fused with the prior
 of the same IMM run backwards over the reversed stretch (:func:`_fuse`;
-for one linear model this equals the RTS smoother).  The alternatives were
+for one linear model this equals the RTS smoother), where the two agree
+(over the whole state); the backward IMM has no lag model (backwards in
+time a stage's approach to its speed is no exponential decay).  The alternatives were
 measured and lose (docs/servo-dynamics.md): each model's own RTS pass
 combined with the mode probabilities carries the constant-velocity model's
 straight line through an acceleration (errors of tens of µm on a
@@ -124,15 +133,19 @@ class TrackConfig:
         The IMM's constant-velocity model: standard deviation of the white
         acceleration of the end centre (µm/s²) and of the axis (1/s²).
     jerk_um_s3, axis_jerk_per_s3 : float
-        The IMM's constant-acceleration model: standard deviation of the white
-        jerk (µm/s³, 1/s³) of a slow move (a few hundred µm in 1-2 s).
+        The IMM's constant-acceleration model of a slow move (a few hundred µm
+        in 1-2 s): the continuous white jerk's intensity, the square root of
+        its spectral density (µm/s³ and 1/s³ times √s: the standard deviation
+        the acceleration's random walk reaches after one second).
     fast_jerk_um_s3, fast_axis_jerk_per_s3 : float
         The same for the IMM's second constant-acceleration model: a fast
         stage manoeuvre (a few hundred µm in half a second, whose minimum-jerk
-        profile peaks at ``60 D / T³`` = 1.4e5-2.9e5 µm/s³; at 1e5 the gate
-        rejected good frames of the sample scenario's 560 µm in 0.5 s at 20 fps).
+        profile peaks at ``60 D / T³`` = 1.4e5-2.9e5 µm/s³).
     switch_probability : float
         The IMM's probability of leaving a model between two steps (spread over the others).
+    lag_entry_probability, lag_exit_probability : float
+        The IMM's probabilities of entering the lag model (out of
+        ``switch_probability``) and of leaving it, per step.
     a_fixed : bool
         a stands on a platform that nothing moves (``servo``): a's filter is
         the fixed model (a constant pose with a slow drift) instead of the IMM,
@@ -143,7 +156,8 @@ class TrackConfig:
     driven : str
         What drives b's filter (:data:`DRIVEN`); a is never driven.
     stage_lag_s : float
-        Time constant of the stage's velocity response (s), for ``driven="command"``.
+        Time constant of the stage's velocity response (s): the driven
+        filter's (``driven="command"``) and the IMM's lag model (none at 0).
     driven_accel_um_s2, driven_axis_accel_per_s2 : float
         The driven filter's white acceleration: the motion the input does not explain.
     stage_noise_um : float
@@ -168,11 +182,13 @@ class TrackConfig:
     dt_s: float = 0.02
     accel_um_s2: float = 1.0
     axis_accel_per_s2: float = 5e-4
-    jerk_um_s3: float = 3000.0
-    axis_jerk_per_s3: float = 0.3
-    fast_jerk_um_s3: float = 3e5
+    jerk_um_s3: float = 316.0
+    axis_jerk_per_s3: float = 0.0316
+    fast_jerk_um_s3: float = 2e5
     fast_axis_jerk_per_s3: float = 10.0
-    switch_probability: float = 0.005
+    switch_probability: float = 0.01
+    lag_entry_probability: float = 0.0005
+    lag_exit_probability: float = 0.2
     a_fixed: bool = False
     fixed_drift_um: float = 0.001
     fixed_axis_drift: float = 1e-7
@@ -200,9 +216,12 @@ class TrackConfig:
             raise ValueError(f"stage_lag_s: expected a number >= 0, got {self.stage_lag_s}")
         if self.driven not in DRIVEN:
             raise ValueError(f"driven: expected one of {', '.join(DRIVEN)}, got {self.driven!r}")
-        for name in ("gate_probability", "switch_probability"):
+        for name in ("gate_probability", "switch_probability", "lag_entry_probability", "lag_exit_probability"):
             if not 0.0 < getattr(self, name) < 1.0:
                 raise ValueError(f"{name}: expected a number in (0, 1), got {getattr(self, name)}")
+        if not self.lag_entry_probability < self.switch_probability:
+            raise ValueError(f"lag_entry_probability: expected less than switch_probability ({self.switch_probability}), "
+                             f"got {self.lag_entry_probability}")
         for name in ("max_rejections", "max_coast_steps"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected an integer >= 1, got {getattr(self, name)!r}")
@@ -359,11 +378,24 @@ class _KalmanFilter(KalmanFilter):
         return self._log_likelihood
 
 
-def _white_noise(dt: float, order: int) -> np.ndarray:
-    """Covariance of (position, its derivatives up to ``order - 1``) under a unit white ``order``-th derivative."""
-    if order == 2:  # white acceleration on (p, v)
-        return np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
-    return np.array([[dt**6 / 36, dt**5 / 12, dt**4 / 6], [dt**5 / 12, dt**4 / 4, dt**3 / 2], [dt**4 / 6, dt**3 / 2, dt**2]])
+def _white_accel(dt: float) -> np.ndarray:
+    """Covariance of (p, p') after ``dt`` under a unit acceleration held over the step (discrete white acceleration)."""
+    return np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+
+
+def _white_jerk(dt: float) -> np.ndarray:
+    r"""Covariance of (p, p', p'') after ``dt`` under a continuous white jerk of unit spectral density.
+
+    :math:`Q = \int_0^{\Delta t} e^{A s} G G^T e^{A^T s} ds` with the
+    integrator chain :math:`A` and :math:`G = (0, 0, 1)`: the continuous
+    Wiener-process acceleration model (Bar-Shalom, Li and Kirubarajan,
+    *Estimation with Applications to Tracking and Navigation*, 2001, §6.2.3).
+    Unlike a jerk held constant over the step (whose :math:`Q` has rank one),
+    it does not explain one frame's surprise as one jerk that moved position,
+    velocity and acceleration in fixed proportion: a frame early in a fast
+    stop no longer throws the acceleration estimate past the stop.
+    """
+    return np.array([[dt**5 / 20, dt**4 / 8, dt**3 / 6], [dt**4 / 8, dt**3 / 3, dt**2 / 2], [dt**3 / 6, dt**2 / 2, dt]])
 
 
 def _blocks(*blocks: tuple[np.ndarray, int]) -> np.ndarray:
@@ -397,7 +429,7 @@ def driven_model(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarra
     keeps the gate open: :class:`TrackStage` reports the IMM's axis).
     """
     dt = config.dt_s
-    qp, qd = config.driven_accel_um_s2**2 * _white_noise(dt, 2), config.driven_axis_accel_per_s2**2 * _white_noise(dt, 2)
+    qp, qd = config.driven_accel_um_s2**2 * _white_accel(dt), config.driven_axis_accel_per_s2**2 * _white_accel(dt)
     if config.driven == "command":
         f, b = _lagged(dt, config.stage_lag_s)
         return _blocks((f, 3), (f, 2)), _blocks((b, 3), (b, 2)), _blocks((qp, 3), (qd, 2))
@@ -406,7 +438,7 @@ def driven_model(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarra
         # reported axis is the IMM's (TrackStage)
         cv = np.array([[1.0, dt], [0.0, 1.0]])
         f = _blocks((np.eye(1), 3), (np.zeros((1, 1)), 3), (cv, 3))
-        q_axis = (config.fast_axis_jerk_per_s3 * dt) ** 2 * _white_noise(dt, 2)
+        q_axis = (config.fast_axis_jerk_per_s3 * dt) ** 2 * _white_accel(dt)
         q = _blocks((qp[:1, :1], 3), (np.full((1, 1), config.stage_noise_um**2), 3), (q_axis, 3))
         return f, np.zeros((12, 0)), q
     raise ValueError(f"driven_model: expected a driven configuration, got driven={config.driven!r}")
@@ -423,26 +455,69 @@ def fixed_model(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return np.eye(6), np.zeros((6, 0)), q
 
 
-def imm_models(config: TrackConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+def _lag_transition(dt: float, lag_s: float) -> np.ndarray:
+    r"""One coordinate's (p, p', p'') transition when the acceleration dies out with time constant ``lag_s`` (Singer's model).
+
+    :math:`\ddot p_{k+1} = e^{-\Delta t / \tau} \ddot p_k`; velocity and
+    position integrate it exactly: :math:`\tau (1 - e^{-\Delta t / \tau})`
+    and :math:`\tau (\Delta t - \tau (1 - e^{-\Delta t / \tau}))` times
+    :math:`\ddot p_k`.  This is how a stage with a first-order velocity lag
+    (:func:`pipeline.motion_stage.first_order_lag`) approaches a new
+    commanded velocity.
+    """
+    decay = math.exp(-dt / lag_s)
+    return np.array([[1.0, dt, lag_s * (dt - lag_s * (1.0 - decay))], [0.0, 1.0, lag_s * (1.0 - decay)], [0.0, 0.0, decay]])
+
+
+def imm_models(config: TrackConfig, *, lag: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
     """``[(F, Q)]`` of the IMM's models, state (p, p', p'', d, d', d'') (18).
 
     Constant velocity; constant acceleration with a slow move's white jerk;
-    constant acceleration with a fast manoeuvre's.
+    constant acceleration with a fast manoeuvre's; with ``lag`` (and a
+    ``stage_lag_s`` > 0), the stage's approach to a new velocity: the
+    acceleration dies out with the stage's time constant
+    (:func:`_lag_transition`) under the CV model's white acceleration.
     """
     dt = config.dt_s
-    # the CV model carries the acceleration along without using it (a random walk of the CA model's
+    # the CV model carries the acceleration along without using it (a random walk of the slow CA model's white
     # jerk): the CA model, mixed from a CV track, keeps the acceleration it last knew instead of a zero
     cv = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
     ca = np.array([[1.0, dt, dt**2 / 2], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
     q_cv, q_cv_axis = (np.zeros((3, 3)), np.zeros((3, 3)))
-    q_cv[:2, :2] = config.accel_um_s2**2 * _white_noise(dt, 2)
-    q_cv_axis[:2, :2] = config.axis_accel_per_s2**2 * _white_noise(dt, 2)
-    q_cv[2, 2], q_cv_axis[2, 2] = (config.jerk_um_s3 * dt) ** 2, (config.axis_jerk_per_s3 * dt) ** 2
-    return [
+    q_cv[:2, :2] = config.accel_um_s2**2 * _white_accel(dt)
+    q_cv_axis[:2, :2] = config.axis_accel_per_s2**2 * _white_accel(dt)
+    q_cv[2, 2], q_cv_axis[2, 2] = config.jerk_um_s3**2 * dt, config.axis_jerk_per_s3**2 * dt
+    models = [
         (_blocks((cv, 3), (cv, 3)), _blocks((q_cv, 3), (q_cv_axis, 3))),
-        *((_blocks((ca, 3), (ca, 3)), _blocks((jerk**2 * _white_noise(dt, 3), 3), (axis_jerk**2 * _white_noise(dt, 3), 3)))
+        *((_blocks((ca, 3), (ca, 3)), _blocks((jerk**2 * _white_jerk(dt), 3), (axis_jerk**2 * _white_jerk(dt), 3)))
           for jerk, axis_jerk in ((config.jerk_um_s3, config.axis_jerk_per_s3), (config.fast_jerk_um_s3, config.fast_axis_jerk_per_s3))),
     ]
+    if lag and config.stage_lag_s > 0:
+        q_lag, q_lag_axis = q_cv.copy(), q_cv_axis.copy()
+        q_lag[2, 2], q_lag_axis[2, 2] = config.accel_um_s2**2, config.axis_accel_per_s2**2
+        f_lag = _lag_transition(dt, config.stage_lag_s)
+        models.append((_blocks((f_lag, 3), (f_lag, 3)), _blocks((q_lag, 3), (q_lag_axis, 3))))
+    return models
+
+
+def _switch_matrix(config: TrackConfig, n: int, *, lag: bool) -> np.ndarray:
+    """The IMM's Markov matrix ``[from, to]`` over ``n`` models.
+
+    Each model is left with ``switch_probability``, spread evenly over the
+    others; with ``lag`` (the last model is the lag model) that model is
+    entered with ``lag_entry_probability`` (out of the leaving model's
+    ``switch_probability``) and left with ``lag_exit_probability``: a stage's
+    approach to a new velocity is rare and lasts a few time constants.
+    """
+    p = config.switch_probability
+    if not lag:
+        return np.full((n, n), p / (n - 1)) + (1.0 - p - p / (n - 1)) * np.eye(n)
+    m = np.full((n, n), (p - config.lag_entry_probability) / (n - 2))
+    m[:, -1] = config.lag_entry_probability
+    m[-1, :] = config.lag_exit_probability / (n - 1)
+    np.fill_diagonal(m, 0.0)
+    np.fill_diagonal(m, 1.0 - m.sum(axis=1))
+    return m
 
 
 class Tracker:
@@ -458,7 +533,7 @@ class Tracker:
     """
 
     def __init__(self, config: TrackConfig | None = None, *, driven: bool = False, fixed: bool = False, keep_history: bool = True,
-                 jitter_var_um2: float | None = None):
+                 jitter_var_um2: float | None = None, lag_model: bool = True):
         self.config = config or TrackConfig()
         self._pinned_jitter_var = jitter_var_um2
         self.driven = driven and self.config.driven != "none"
@@ -475,10 +550,10 @@ class Tracker:
             self.models = [(f, q)]
         else:
             self.layout = _IMM_LAYOUT
-            self.models = imm_models(self.config)
+            self.models = imm_models(self.config, lag=lag_model)
+            # [from, to]; a fourth model is the lag model
+            self._switch = _switch_matrix(self.config, len(self.models), lag=len(self.models) == 4)
         self._dim = self.models[0][0].shape[0]
-        p, n = self.config.switch_probability, len(self.models)
-        self._switch = np.full((n, n), p / max(n - 1, 1)) + (1.0 - p - p / max(n - 1, 1)) * np.eye(n)  # [from, to]
         self._filter: KalmanFilter | IMMEstimator | None = None
         self._rejections = 0
         self._coast = 0
@@ -618,7 +693,8 @@ class Tracker:
         measurement fails its gate (the backward filter then predicts through
         it, like the forward one).
         """
-        back = Tracker(self.config, keep_history=False)
+        # run backwards in time, a stage's approach to a new velocity is no exponential decay: no lag model
+        back = Tracker(self.config, keep_history=False, lag_model=False)
         flip = np.ones(self._dim)
         flip[np.concatenate([self.layout.v, self.layout.dv])] = -1.0
         out: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(measurements)
@@ -765,20 +841,31 @@ def _nis_of(layout: _Layout, estimate: tuple[np.ndarray, np.ndarray], z: np.ndar
     return float(y @ np.linalg.solve(layout.project(h, estimate[1]) + r, y))
 
 
-def _fuse(forward: tuple[np.ndarray, np.ndarray], backward: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+def _fuse(forward: tuple[np.ndarray, np.ndarray], backward: tuple[np.ndarray, np.ndarray] | None,
+          gate: float) -> tuple[np.ndarray, np.ndarray]:
     r"""The two-filter smoother's estimate: the forward posterior and the backward prior, two independent estimates of one state.
 
     :math:`x = x_f + K (x_b - x_f)`, :math:`P = P_f - K P_f`,
     :math:`K = P_f (P_f + P_b)^{-1}` (Fraser and Potter's information sum,
     written so that only :math:`P_f + P_b` is solved, in the scale of its own
     diagonal: the states span µm/s² to 1e-5 rad, fifteen orders of magnitude).
+    Fused only where the two agree, :math:`(x_b - x_f)^T (P_f + P_b)^{-1}
+    (x_b - x_f) \le` ``gate`` (over the whole state); otherwise the forward
+    estimate stands.  The measurement's own gate (:meth:`Tracker.backward_priors`)
+    sees only the pose: a backward prior run into the start of a fast move
+    predicts a stop there, with rates the pose does not show, and pulled the
+    fused pose 10 measurement sigmas off.
     """
     if backward is None:
         return forward
     (xf, pf), (xb, pb) = forward, backward
     total = pf + pb
     scale = 1.0 / np.sqrt(np.diag(total))
-    gain = pf @ (scale[:, None] * np.linalg.solve(scale[:, None] * total * scale[None, :], np.diag(scale)))
+    inverse = scale[:, None] * np.linalg.solve(scale[:, None] * total * scale[None, :], np.diag(scale))  # (P_f + P_b)^-1
+    difference = xb - xf
+    if float(difference @ inverse @ difference) > gate:
+        return forward
+    gain = pf @ inverse
     p = pf - gain @ pf
     return xf + gain @ (xb - xf), 0.5 * (p + p.T)
 
@@ -804,7 +891,8 @@ def smooth(tracker: Tracker) -> list[TrackEstimate]:
             xs, ps = _rts(xs, ps, tracker.models[0][0], qs, np.array([h[2] for h in part]))
         else:
             backward = tracker.backward_priors([h[3] for h in part])
-            fused = [_fuse((h[0], h[1]), b) for h, b in zip(part, backward)]
+            gate = float(chi2.ppf(tracker.config.gate_probability, tracker._dim))
+            fused = [_fuse((h[0], h[1]), b, gate) for h, b in zip(part, backward)]
             xs, ps = np.array([f[0] for f in fused]), np.array([f[1] for f in fused])
         out += [_estimate_of(tracker.layout, x, p, status, float("nan"), 0, h[4]) for x, p, status, h in zip(xs, ps, tracker.statuses[lo:hi], part)]
     return out

@@ -319,6 +319,106 @@ def test_a_fast_manoeuvre_is_followed_not_rejected():
     assert np.sqrt(np.mean(np.square(err))) <= 1.5 * np.sqrt(np.mean(np.square(raw)))
 
 
+def _rms(errors) -> float:
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+@pytest.mark.parametrize("fps", [20.0, 50.0])
+@pytest.mark.parametrize("distance_um, duration_s", [(560.0, 0.5), (300.0, 0.3), (2000.0, 1.0)])
+def test_a_fast_move_that_stops_keeps_every_frame_at_any_frame_rate(fps, distance_um, duration_s):
+    # a rig's rapid minimum-jerk moves (the sample recording's 560 µm in 0.5 s at 20 fps among them), standing before
+    # and after: no good frame rejected at the stop, and neither the filter nor the smoother worse than the raw poses
+    # (the issue's "never worse than raw on any motion"); 6 seeds
+    dt, before, moving = 1.0 / fps, 10, int(round(duration_s * fps))
+    d = np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0])
+    raw, filtered, smoothed = [], [], []
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        start, step = rng.uniform(-300, 300, 3), rng.normal(size=3)
+        goal = start + distance_um * step / np.linalg.norm(step)
+        truth = [start + minimum_jerk(np.clip((k - before) / moving, 0.0, 1.0)) * (goal - start) for k in range(before + moving + 10)]
+        z = [p + rng.normal(0, SIGMA_UM, 3) for p in truth]
+        trk = Tracker(TrackConfig(dt_s=dt))
+        est = [trk.step(zp, d + rng.normal(0, SIGMA_AXIS, 3), R) for zp in z]
+        assert [e.status for e in est] == ["ok"] * len(est)
+        raw += [np.linalg.norm(zp - p) for zp, p in zip(z, truth)]
+        filtered += [np.linalg.norm(e.end_center_um - p) for e, p in zip(est, truth)]
+        smoothed += [np.linalg.norm(s.end_center_um - p) for s, p in zip(smooth(trk), truth)]
+    assert _rms(filtered) <= _rms(raw) and _rms(smoothed) <= _rms(raw)
+
+
+def test_a_steady_move_from_rest_through_the_stage_lag_is_averaged_like_a_steady_one():
+    # a constant commanded velocity from rest, through the stage's first-order lag (time constant tau): the stage's
+    # own response p(t) = v (t - tau (1 - exp(-t / tau))), as bench accuracy's steady moves start; issue 12's steady
+    # targets from images alone (filtered <= 0.6x, smoothed <= 0.4x raw), 8 seeds of 75 frames
+    tau = TrackConfig().stage_lag_s
+    d = np.array([0.1, 0.05, 1.0]) / np.linalg.norm([0.1, 0.05, 1.0])
+    raw, filtered, smoothed = [], [], []
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        start, step = rng.uniform(-300, 300, 3), rng.normal(size=3)
+        v = rng.uniform(70, 270) * step / np.linalg.norm(step)  # 100-400 µm in 1.5 s
+        truth = [start + v * (t - tau * (1.0 - np.exp(-t / tau))) for t in np.arange(75) * DT]
+        z = [p + rng.normal(0, SIGMA_UM, 3) for p in truth]
+        trk = Tracker(TrackConfig())
+        est = [trk.step(zp, d + rng.normal(0, SIGMA_AXIS, 3), R) for zp in z]
+        raw += [np.linalg.norm(zp - p) for zp, p in zip(z, truth)]
+        filtered += [np.linalg.norm(e.end_center_um - p) for e, p in zip(est, truth)]
+        smoothed += [np.linalg.norm(s.end_center_um - p) for s, p in zip(smooth(trk), truth)]
+    assert _rms(filtered) <= 0.6 * _rms(raw) and _rms(smoothed) <= 0.4 * _rms(raw)
+
+
+def test_the_imm_models_discretise_their_continuous_dynamics_exactly():
+    # independent references: the matrix exponential of each model's continuous dynamics, and Van Loan's method for the
+    # process noise (C. F. Van Loan, "Computing integrals involving the matrix exponential", IEEE TAC 23(3), 1978)
+    from scipy.linalg import expm
+
+    cfg = TrackConfig(dt_s=0.05)
+    dt, tau = cfg.dt_s, cfg.stage_lag_s
+    models = imm_models(cfg)
+    assert len(models) == 4 and len(imm_models(dataclasses.replace(cfg, stage_lag_s=0.0))) == 3
+    chain = np.diag([1.0, 1.0], 1)  # p' = v, v' = a, a' = white jerk
+    g = np.array([[0.0], [0.0], [1.0]])
+    van_loan = expm(np.block([[-chain, g @ g.T], [np.zeros((3, 3)), chain.T]]) * dt)
+    unit_jerk_q = van_loan[3:, 3:].T @ van_loan[:3, 3:]
+    for (f, q), jerk in zip(models[1:3], (cfg.jerk_um_s3, cfg.fast_jerk_um_s3)):
+        np.testing.assert_allclose(f[np.ix_([0, 3, 6], [0, 3, 6])], expm(chain * dt), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(q[np.ix_([0, 3, 6], [0, 3, 6])], jerk**2 * unit_jerk_q, rtol=1e-9)
+    lag = chain.copy()
+    lag[2, 2] = -1.0 / tau  # the acceleration dies out with the stage's time constant
+    np.testing.assert_allclose(models[3][0][np.ix_([0, 3, 6], [0, 3, 6])], expm(lag * dt), rtol=1e-12, atol=1e-15)
+
+
+def test_the_switch_matrix_enters_the_lag_model_rarely_and_leaves_it_soon():
+    cfg = TrackConfig()
+    trk = Tracker(cfg)
+    m = trk._switch
+    np.testing.assert_allclose(m.sum(axis=1), 1.0, rtol=1e-15)
+    np.testing.assert_allclose(1.0 - np.diag(m)[:3], cfg.switch_probability, rtol=1e-12)
+    np.testing.assert_allclose(m[:3, 3], cfg.lag_entry_probability, rtol=1e-12)
+    np.testing.assert_allclose(1.0 - m[3, 3], cfg.lag_exit_probability, rtol=1e-12)
+    with pytest.raises(ValueError, match="lag_entry_probability"):
+        TrackConfig(lag_entry_probability=0.02)
+
+
+def test_the_smoother_fuses_only_a_backward_prior_that_agrees_with_the_forward_estimate():
+    from pipeline.track import _fuse
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(4, 4))
+    pf, pb = a @ a.T + np.eye(4), np.diag([0.5, 2.0, 1.0, 3.0])
+    xf = rng.normal(size=4)
+    gate = 13.28  # chi-square, 4 degrees of freedom, 0.99
+    near = xf + np.array([0.5, -0.5, 0.2, 0.1])
+    x, p = _fuse((xf, pf), (near, pb), gate)
+    information = np.linalg.inv(pf) + np.linalg.inv(pb)  # the information form of the same fusion
+    np.testing.assert_allclose(p, np.linalg.inv(information), rtol=1e-10)
+    np.testing.assert_allclose(x, np.linalg.solve(information, np.linalg.solve(pf, xf) + np.linalg.solve(pb, near)), rtol=1e-10)
+    far = xf + np.array([0.0, 0.0, 0.0, 20.0])  # disagrees in one state entry only, by 20 / sqrt(3 + P_f) sigmas
+    x, p = _fuse((xf, pf), (far, pb), gate)
+    assert x is xf and p is pf
+
+
 def test_outlier_is_gated_missing_is_predicted_and_a_long_gap_is_lost():
     cfg = TrackConfig(max_coast_steps=5)
     trk = Tracker(cfg)
@@ -397,7 +497,7 @@ def test_track_stage_smooths_every_step_it_saw():
 
 
 def test_the_models_and_config_are_checked():
-    assert len(imm_models(TrackConfig())) == 3
+    assert len(imm_models(TrackConfig())) == 4 and len(imm_models(TrackConfig(), lag=False)) == 3
     with pytest.raises(ValueError, match="driven"):
         TrackConfig(driven="magic")
     with pytest.raises(ValueError, match="driven_model"):

@@ -2,9 +2,11 @@
 
 Used by ``test_track.py``'s refactor-equivalence check: ``data/track_reference.npz``
 holds these outputs as computed by ``pipeline/track.py`` before its speed-up
-(commit ccf190b), except the ``stage_position`` run's, rewritten when its results changed on purpose (the
-recorded stage's error spread taken per stretch between restarts, and the smoother's forward pass run again
-with the variance the whole recording shows); ``python tests/pipeline/track_sequence.py`` rewrites it all,
+(commit ccf190b), except those that changed on purpose since: the ``stage_position`` run's (the recorded
+stage's error spread taken per stretch between restarts, and the smoother's forward pass run again with the
+variance the whole recording shows) and every output of the IMM (a in every run, b in ``none`` and b's axis in
+``stage_position``: the continuous white jerk, the lag model and the smoother's fusion check; the driven
+filter's outputs, b in ``command``, are still ccf190b's); ``python tests/pipeline/track_sequence.py`` rewrites it all,
 which only a deliberate change of the trackers' results may do.
 """
 
@@ -57,7 +59,7 @@ def _sequence(rng):
 
 def run(driven: str) -> dict[str, np.ndarray]:
     """Every step's filtered and smoothed (end centre, velocity, axis, axis rate, cov) of a and b, and their statuses."""
-    # the defaults of ccf190b, where the reference was recorded (the IMM's noise defaults changed since)
+    # the defaults of ccf190b, where the reference was first recorded (the IMM's noise defaults changed since)
     track = TrackStage(keep_history=True, driven=driven, stage_lag_s=0.05, accel_um_s2=5.0, fast_jerk_um_s3=1e5)
     filtered = []
     previous: dict = {}
