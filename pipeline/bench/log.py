@@ -13,9 +13,22 @@ Measured in the same run, on the same bytes:
 * ``RunWriter`` at zstd level 1 (the default), level 3 (zstd's default) and
   uncompressed (level 0, as ``process`` writes a recording's PNG frames);
 * the foxglove-sdk writer alone at level 1 without the per-step flush (the
-  cost of crash safety);
-* peers: a plain ``write`` of the raw bytes with a flush per step, and
-  ``zstandard`` compressing them at level 1 in memory (all cores).
+  cost of crash safety), and with it but zstd on one thread
+  (``compression_threads=0``; by default the SDK's zstd runs one worker per
+  physical core);
+* peers: a plain ``write`` of the raw bytes with a flush per step,
+  ``zstandard`` compressing them at level 1 in memory on all cores and on one
+  thread, and the least work a writer of its own image chunks on worker
+  threads would do: each image's message record compressed by ``zstandard``
+  at level 1 with the CRC32 of its bytes, on one thread per camera (both
+  release the GIL), and written with a flush per step (no MCAP file: a floor
+  of the cost, not a writer).
+
+A last line shows whether the SDK releases the GIL while it compresses: how
+far a Python thread counting in a loop gets while the main thread logs and
+flushes eight frames as one image through the SDK, and while ``zstandard``
+compresses the same bytes, as a share of its count while the main thread
+sleeps.
 
 MB/s counts raw image bytes (10^6 bytes) per second of wall time, close
 included; the ratio is raw image bytes over file (or compressed) bytes.
@@ -30,7 +43,10 @@ flush (a chunk boundary) after every step: time and file bytes per step.
 from __future__ import annotations
 
 import tempfile
+import threading
 import time
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -108,15 +124,20 @@ def run(args) -> int:
 
         return write
 
-    def sdk_no_flush():
-        context = foxglove.Context()
-        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1)
-        with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options):
-            channels = {topic: _channel(topic, context) for topic in IMAGE_TOPICS}
-            for k, pair in enumerate(pairs):
-                for (topic, channel), img in zip(channels.items(), pair):
-                    channel.log(_raw_image(topic, img, k * 20_000_000), log_time=k * 20_000_000)
-        sizes["sdk"] = path.stat().st_size
+    def sdk(name: str, *, flush: bool, **options):
+        def write():
+            context = foxglove.Context()
+            writer_options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1, **options)
+            with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=writer_options) as mcap:
+                channels = {topic: _channel(topic, context) for topic in IMAGE_TOPICS}
+                for k, pair in enumerate(pairs):
+                    for (topic, channel), img in zip(channels.items(), pair):
+                        channel.log(_raw_image(topic, img, k * 20_000_000), log_time=k * 20_000_000)
+                    if flush:
+                        mcap.flush()
+            sizes[name] = path.stat().st_size
+
+        return write
 
     def raw_write():
         with open(path, "wb") as f:
@@ -125,18 +146,41 @@ def run(args) -> int:
                     f.write(img.data)
                 f.flush()
 
-    compressor = zstandard.ZstdCompressor(level=1, threads=-1)
+    def zstd_only(name: str, threads: int):
+        compressor = zstandard.ZstdCompressor(level=1, threads=threads)
 
-    def zstd_only():
-        sizes["zstd"] = sum(len(compressor.compress(img.data)) for pair in pairs for img in pair)
+        def compress():
+            sizes[name] = sum(len(compressor.compress(img.data)) for pair in pairs for img in pair)
+
+        return compress
+
+    def own_chunks():
+        compressors = [zstandard.ZstdCompressor(level=1) for _ in IMAGE_TOPICS]
+
+        def chunk(compressor, img, k):
+            # the message record's header (MCAP spec: opcode, length, channel, sequence, log and publish time) and the pixels
+            header = (5).to_bytes(1, "little") + (22 + img.nbytes).to_bytes(8, "little") + bytes(2) + k.to_bytes(4, "little") + bytes(16)
+            stream = compressor.compressobj(size=len(header) + img.nbytes)
+            data = stream.compress(header) + stream.compress(img.data) + stream.flush()
+            return zlib.crc32(img.data, zlib.crc32(header)).to_bytes(4, "little") + data
+
+        with open(path, "wb") as f, ThreadPoolExecutor(len(IMAGE_TOPICS)) as pool:
+            for k, pair in enumerate(pairs):
+                for data in pool.map(chunk, compressors, pair, (k, k)):
+                    f.write(data)
+                f.flush()
+        sizes["own"] = path.stat().st_size
 
     rows_spec = [
         ("RunWriter, zstd level 1 (default)", run_writer(1, "l1"), "l1"),
         ("RunWriter, zstd level 3", run_writer(3, "l3"), "l3"),
         ("RunWriter, uncompressed (level 0)", run_writer(0, "l0"), "l0"),
-        ("foxglove-sdk writer, level 1, no flush", sdk_no_flush, "sdk"),
+        ("foxglove-sdk writer, level 1, no flush", sdk("sdk", flush=False), "sdk"),
+        ("foxglove-sdk writer, level 1, one zstd thread", sdk("sdk1", flush=True, compression_threads=0), "sdk1"),
         ("peer: raw write + flush per step", raw_write, None),
-        ("peer: zstandard level 1, in memory", zstd_only, "zstd"),
+        ("peer: zstandard level 1, in memory", zstd_only("zstd", -1), "zstd"),
+        ("peer: zstandard level 1, one thread, in memory", zstd_only("zstd1", 0), "zstd1"),
+        ("peer: zstd + CRC + write per image, a thread each", own_chunks, "own"),
     ]
     print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} "
           f"(file: {path}); other work may share the CPU")
@@ -157,10 +201,57 @@ def run(args) -> int:
                 f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", "", "bench time"], rows)
     peers = {name: rate for name, rate, *_ in rows}
     print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
-          f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd")
+          f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd, "
+          f"{ours / peers['peer: zstd + CRC + write per image, a thread each']:.2f} x image chunks of our own")
+    sdk_share, zstd_share = _gil_shares(frames)
+    print(f"a Python thread runs at {sdk_share:.0%} of its pace while the SDK logs and flushes an image, "
+          f"{zstd_share:.0%} while zstandard compresses it (the SDK {'holds' if sdk_share < 0.5 else 'releases'} the GIL)")
     print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms")
     _flush_cost(args, path)
     return 0
+
+
+def _gil_shares(frames: list[np.ndarray]) -> tuple[float, float]:
+    """How far a counting Python thread gets while the SDK logs + flushes eight frames as one image, and while zstandard compresses them.
+
+    Each as a share of its count per second while the main thread sleeps; one call spans ~0.1 s, far beyond the
+    interpreter's 5 ms switch interval, so a call that holds the GIL leaves the thread only the moments between calls.
+    """
+    import foxglove
+    import zstandard
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+    from pipeline.log._writer import _channel, _raw_image
+
+    image = np.vstack(frames * 2)
+    running, count = True, [0]
+
+    def spin():
+        while running:
+            count[0] += 1
+
+    def pace(fn) -> float:
+        start, t0 = count[0], time.perf_counter()
+        fn()
+        return (count[0] - start) / (time.perf_counter() - t0)
+
+    with tempfile.TemporaryDirectory() as directory:
+        context = foxglove.Context()
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1)
+        with foxglove.open_mcap(Path(directory) / "gil.mcap", context=context, writer_options=options) as mcap:
+            channel = _channel("/cam_i/image", context)
+            message = _raw_image("/cam_i/image", image, 0)
+            compressor = zstandard.ZstdCompressor(level=1)
+            thread = threading.Thread(target=spin)
+            thread.start()
+            try:
+                idle = pace(lambda: time.sleep(0.1))
+                sdk = pace(lambda: (channel.log(message, log_time=0), mcap.flush()))
+                zstd = pace(lambda: compressor.compress(image.data))
+            finally:
+                running = False
+                thread.join()
+    return sdk / idle, zstd / idle
 
 
 def _small_messages(count: int) -> list[list[tuple[str, object]]]:
