@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import statistics
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
-__all__ = ["QUIET_CANNY_MS", "median_seconds", "print_table", "scaled_target", "yardstick_ms"]
+__all__ = ["QUIET_CANNY_MS", "interleaved_medians", "median_seconds", "print_table", "scaled_target", "yardstick_ms"]
 
 #: The yardstick on the quiet machine for which the targets' absolute figures are stated (ms).
 QUIET_CANNY_MS = 5.0
@@ -28,6 +28,26 @@ def median_seconds(fn: Callable[[], object], *, repeat: int = 7, number: int = 1
             fn()
         samples.append((time.perf_counter() - t0) / number)
     return statistics.median(samples)
+
+
+def interleaved_medians(fns: Sequence[Callable[[], object]], *, repeat: int = 7, warmup: int = 1) -> list[float]:
+    """Median wall time in seconds of one call of each of ``fns``, timed in turn.
+
+    Each is called ``warmup`` times untimed, then ``repeat`` rounds call each
+    once, timed with :func:`time.perf_counter`: load that comes and goes over
+    the run falls on every row alike, where :func:`median_seconds` of one row
+    after another lets it favour some rows.
+    """
+    for fn in fns:
+        for _ in range(warmup):
+            fn()
+    samples: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeat):
+        for fn, times in zip(fns, samples):
+            t0 = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t0)
+    return [statistics.median(times) for times in samples]
 
 
 def print_table(title: str, header: list[str], rows: list[list[object]]) -> None:

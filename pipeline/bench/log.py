@@ -32,7 +32,10 @@ sleeps.
 
 MB/s counts raw image bytes (10^6 bytes) per second of wall time, close
 included; the ratio is raw image bytes over file (or compressed) bytes.
-Files are written to the page cache like a real run (no fsync).
+Files are written to the page cache like a real run (no fsync).  The rows
+and the yardstick are timed in rounds, each once per round
+(:func:`~pipeline.bench._timing.interleaved_medians`), so that load coming
+and going over the minute the bench takes falls on all of them alike.
 
 A second table prices the crash safety for the small messages: the same
 messages of a step with every topic (eight JSON topics, two overlays and the
@@ -42,6 +45,7 @@ flush (a chunk boundary) after every step: time and file bytes per step.
 
 from __future__ import annotations
 
+import statistics
 import tempfile
 import threading
 import time
@@ -51,7 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bench._timing import QUIET_CANNY_MS, median_seconds, print_table, scaled_target, yardstick_ms
+from pipeline.bench._timing import QUIET_CANNY_MS, interleaved_medians, median_seconds, print_table, scaled_target, yardstick_ms
 
 HELP = "MCAP logging of two 2448x2048 mono8 images per step: MB/s and compression ratio"
 
@@ -61,7 +65,7 @@ TARGET_MB_S = 2 * WIDTH * HEIGHT * 50 / 1e6
 
 def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=30, help="steps (image pairs) per timed run (default 30)")
-    parser.add_argument("--repeat", type=int, default=3, help="timed runs per row; the median is shown (default 3)")
+    parser.add_argument("--repeat", type=int, default=3, help="timed rounds (each row once, then the yardstick); the medians are shown (default 3)")
     parser.add_argument("--small-steps", type=int, default=2000, help="steps of the small-message table (default 2000)")
     parser.add_argument("--dir", default=None, help="directory for the files (default: the system's temporary directory)")
 
@@ -182,23 +186,24 @@ def run(args) -> int:
         ("peer: zstandard level 1, one thread, in memory", zstd_only("zstd1", 0), "zstd1"),
         ("peer: zstd + CRC + write per image, a thread each", own_chunks, "own"),
     ]
-    print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} "
+    print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} rounds "
           f"(file: {path}); other work may share the CPU")
-    canny_ms = yardstick_ms()
-    target = scaled_target(TARGET_MB_S, canny_ms, rate=True)
-    rows, ours = [], None
+    yardsticks = []
+    t0 = time.perf_counter()
     try:
-        for name, fn, key in rows_spec:
-            t0 = time.perf_counter()
-            seconds = median_seconds(fn, repeat=args.repeat, warmup=1)
-            rate = raw_bytes / seconds / 1e6
-            ours = ours or rate
-            ratio = raw_bytes / sizes[key] if key else 1.0
-            rows.append([name, rate, ratio, rate / target, "met" if rate >= target else "NOT MET", f"{time.perf_counter() - t0:.0f} s"])
+        seconds = interleaved_medians([fn for _, fn, _ in rows_spec] + [lambda: yardsticks.append(yardstick_ms())], repeat=args.repeat)
     finally:
         path.unlink(missing_ok=True)
+    canny_ms = statistics.median(yardsticks[1:])  # the rounds' (the first was the warm-up)
+    target = scaled_target(TARGET_MB_S, canny_ms, rate=True)
+    rows = []
+    for (name, _, key), s in zip(rows_spec, seconds):
+        rate = raw_bytes / s / 1e6
+        ratio = raw_bytes / sizes[key] if key else 1.0
+        rows.append([name, rate, ratio, rate / target, "met" if rate >= target else "NOT MET"])
+    ours = rows[0][1]
     print_table(f"MCAP logging, target >= {TARGET_MB_S:.0f} MB/s (two cameras at 50 Hz) at a {QUIET_CANNY_MS:g} ms Canny pair: "
-                f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", "", "bench time"], rows)
+                f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", ""], rows)
     peers = {name: rate for name, rate, *_ in rows}
     print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
           f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd, "
@@ -206,7 +211,8 @@ def run(args) -> int:
     sdk_share, zstd_share = _gil_shares(frames)
     print(f"a Python thread runs at {sdk_share:.0%} of its pace while the SDK logs and flushes an image, "
           f"{zstd_share:.0%} while zstandard compresses it (the SDK {'holds' if sdk_share < 0.5 else 'releases'} the GIL)")
-    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms")
+    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms over the rounds "
+          f"({min(yardsticks[1:]):.2f}-{max(yardsticks[1:]):.2f}); bench time {time.perf_counter() - t0:.0f} s")
     _flush_cost(args, path)
     return 0
 
