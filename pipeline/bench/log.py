@@ -61,6 +61,11 @@ HELP = "MCAP logging of two 2448x2048 mono8 images per step: MB/s and compressio
 
 WIDTH, HEIGHT = 2448, 2048
 TARGET_MB_S = 2 * WIDTH * HEIGHT * 50 / 1e6
+#: zstd's fast strategy (level 1's) with a 1 KiB-entry hash table and 7-byte matches: on the rig's noisy images the
+#: match search finds next to nothing, the literals' Huffman coding does the compressing, and a table that stays in
+#: the L1 cache makes it faster at the same ratio (set as parameters: foxglove-sdk takes only a level).
+FAST_ZSTD_PARAMS = {"window_log": 17, "hash_log": 10, "chain_log": 10, "search_log": 1, "min_match": 7, "target_length": 0}
+OWN_CHUNKS = "peer: RawImage record, CRC, zstd, write: "
 
 
 def add_arguments(parser) -> None:
@@ -150,31 +155,35 @@ def run(args) -> int:
                     f.write(img.data)
                 f.flush()
 
-    def zstd_only(name: str, threads: int):
-        compressor = zstandard.ZstdCompressor(level=1, threads=threads)
+    def zstd_only(name: str, **compression):
+        compressor = zstandard.ZstdCompressor(**compression)
 
         def compress():
             sizes[name] = sum(len(compressor.compress(img.data)) for pair in pairs for img in pair)
 
         return compress
 
-    def own_chunks():
-        compressors = [zstandard.ZstdCompressor(level=1) for _ in IMAGE_TOPICS]
+    def own_chunks(name: str, threads: int, **compression):
+        compressors = [zstandard.ZstdCompressor(**compression) for _ in IMAGE_TOPICS]
 
-        def chunk(compressor, img, k):
-            # the message record's header (MCAP spec: opcode, length, channel, sequence, log and publish time) and the pixels
-            header = (5).to_bytes(1, "little") + (22 + img.nbytes).to_bytes(8, "little") + bytes(2) + k.to_bytes(4, "little") + bytes(16)
-            stream = compressor.compressobj(size=len(header) + img.nbytes)
-            data = stream.compress(header) + stream.compress(img.data) + stream.flush()
-            return zlib.crc32(img.data, zlib.crc32(header)).to_bytes(4, "little") + data
+        def chunk(compressor, topic, img, k):
+            # a message record (MCAP spec: opcode, length, channel id, sequence, log and publish time, data) of the RawImage
+            data = _raw_image(topic, img, k * 20_000_000).encode()
+            record = b"\x05" + (22 + len(data)).to_bytes(8, "little") + bytes(2) + k.to_bytes(4, "little") + bytes(16) + data
+            return zlib.crc32(record).to_bytes(4, "little") + compressor.compress(record)
 
-        with open(path, "wb") as f, ThreadPoolExecutor(len(IMAGE_TOPICS)) as pool:
-            for k, pair in enumerate(pairs):
-                for data in pool.map(chunk, compressors, pair, (k, k)):
-                    f.write(data)
-                f.flush()
-        sizes["own"] = path.stat().st_size
+        def write():
+            with open(path, "wb") as f, ThreadPoolExecutor(threads) as pool:
+                for k, pair in enumerate(pairs):
+                    for data in pool.map(chunk, compressors, IMAGE_TOPICS, pair, (k, k)):
+                        f.write(data)
+                    f.flush()
+            sizes[name] = path.stat().st_size
 
+        return write
+
+    level_1 = {"level": 1}
+    fast = {"compression_params": zstandard.ZstdCompressionParameters(strategy=zstandard.STRATEGY_FAST, **FAST_ZSTD_PARAMS)}
     rows_spec = [
         ("RunWriter, zstd level 1 (default)", run_writer(1, "l1"), "l1"),
         ("RunWriter, zstd level 3", run_writer(3, "l3"), "l3"),
@@ -182,9 +191,13 @@ def run(args) -> int:
         ("foxglove-sdk writer, level 1, no flush", sdk("sdk", flush=False), "sdk"),
         ("foxglove-sdk writer, level 1, one zstd thread", sdk("sdk1", flush=True, compression_threads=0), "sdk1"),
         ("peer: raw write + flush per step", raw_write, None),
-        ("peer: zstandard level 1, in memory", zstd_only("zstd", -1), "zstd"),
-        ("peer: zstandard level 1, one thread, in memory", zstd_only("zstd1", 0), "zstd1"),
-        ("peer: zstd + CRC + write per image, a thread each", own_chunks, "own"),
+        ("peer: zstandard level 1, in memory", zstd_only("zstd", level=1, threads=-1), "zstd"),
+        ("peer: zstandard level 1, one thread, in memory", zstd_only("zstd1", **level_1), "zstd1"),
+        ("peer: zstandard fast, one thread, in memory", zstd_only("fast", **fast), "fast"),
+        (OWN_CHUNKS + "level 1, one thread", own_chunks("own1", 1, **level_1), "own1"),
+        (OWN_CHUNKS + "level 1, a thread each", own_chunks("own2", 2, **level_1), "own2"),
+        (OWN_CHUNKS + "fast, one thread", own_chunks("fast1", 1, **fast), "fast1"),
+        (OWN_CHUNKS + "fast, a thread each", own_chunks("fast2", 2, **fast), "fast2"),
     ]
     print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} rounds "
           f"(file: {path}); other work may share the CPU")
@@ -207,7 +220,7 @@ def run(args) -> int:
     peers = {name: rate for name, rate, *_ in rows}
     print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
           f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd, "
-          f"{ours / peers['peer: zstd + CRC + write per image, a thread each']:.2f} x image chunks of our own")
+          f"{ours / peers[OWN_CHUNKS + 'fast, one thread']:.2f} x image chunks of our own at zstd fast on one thread")
     sdk_share, zstd_share = _gil_shares(frames)
     print(f"a Python thread runs at {sdk_share:.0%} of its pace while the SDK logs and flushes an image, "
           f"{zstd_share:.0%} while zstandard compresses it (the SDK {'holds' if sdk_share < 0.5 else 'releases'} the GIL)")

@@ -20,7 +20,8 @@ def test_bench_log_prints_both_tables(capsys, tmp_path):
     out = capsys.readouterr().out
     for row in ("RunWriter, zstd level 1 (default)", "peer: raw write + flush per step", "peer: zstandard level 1, in memory",
                 "foxglove-sdk writer, level 1, one zstd thread", "peer: zstandard level 1, one thread, in memory",
-                "peer: zstd + CRC + write per image, a thread each", "a Python thread runs at",
+                "peer: zstandard fast, one thread, in memory", "peer: RawImage record, CRC, zstd, write: fast, a thread each",
+                "a Python thread runs at",
                 "flush after every step", "no flush (1 MiB chunks)"):
         assert row in out
     assert "target >= 501 MB/s" in out
