@@ -16,13 +16,15 @@ Measured in the same run, on the same bytes:
   cost of crash safety), and with it but zstd on one thread
   (``compression_threads=0``; by default the SDK's zstd runs one worker per
   physical core);
-* peers: a plain ``write`` of the raw bytes with a flush per step,
-  ``zstandard`` compressing them at level 1 in memory on all cores and on one
-  thread, and the least work a writer of its own image chunks on worker
-  threads would do: each image's message record compressed by ``zstandard``
-  at level 1 with the CRC32 of its bytes, on one thread per camera (both
-  release the GIL), and written with a flush per step (no MCAP file: a floor
-  of the cost, not a writer).
+* peers: a plain ``write`` of the raw bytes with a flush per step;
+  ``zstandard`` compressing them in memory at level 1 on all cores and on one
+  thread, and on one thread with :data:`FAST_ZSTD_PARAMS`; and the least work
+  a writer of its own image chunks would do: each image's ``RawImage``
+  encoded into an MCAP message record, the record's CRC32 and its
+  compression by ``zstandard`` (level 1 or :data:`FAST_ZSTD_PARAMS`; on the
+  caller's thread, or on one worker thread per camera: both release the
+  GIL), written with a flush per step (no MCAP file: a floor of the cost,
+  not a writer).
 
 A last line shows whether the SDK releases the GIL while it compresses: how
 far a Python thread counting in a loop gets while the main thread logs and
@@ -61,7 +63,7 @@ HELP = "MCAP logging of two 2448x2048 mono8 images per step: MB/s and compressio
 
 WIDTH, HEIGHT = 2448, 2048
 TARGET_MB_S = 2 * WIDTH * HEIGHT * 50 / 1e6
-#: zstd's fast strategy (level 1's) with a 1 KiB-entry hash table and 7-byte matches: on the rig's noisy images the
+#: zstd's fast strategy (level 1's) with a 2^10-entry hash table and 7-byte matches: on the rig's noisy images the
 #: match search finds next to nothing, the literals' Huffman coding does the compressing, and a table that stays in
 #: the L1 cache makes it faster at the same ratio (set as parameters: foxglove-sdk takes only a level).
 FAST_ZSTD_PARAMS = {"window_log": 17, "hash_log": 10, "chain_log": 10, "search_log": 1, "min_match": 7, "target_length": 0}
