@@ -76,7 +76,7 @@ import numba
 import numpy as np
 from scipy.special import ndtr
 
-__all__ = ["NPARAM", "NSTRIPE", "psi_tables", "render_view", "render_view_harsh", "coverage_at"]
+__all__ = ["NPARAM", "NSTRIPE", "psi_tables", "static_layers", "render_view", "render_view_harsh", "coverage_at"]
 
 # --- layout of one shape's parameter vector (all in px of the view) --------
 P0X, P0Y = 0, 1  # image of the end-disk centre
@@ -657,6 +657,21 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
 
 
 @numba.njit(cache=True)
+def _image_spans(sh, r, w):
+    """:func:`_row_spans` of row ``r`` clipped to the image's ``w`` columns (``ihi < ilo``: none; ``dhi < dlo``: no deep interior)."""
+    ilo, ihi, dlo, dhi = _row_spans(sh, float(r), w)
+    if ilo < 0:
+        ilo = 0
+    if ihi > w - 1:
+        ihi = w - 1
+    if dlo < ilo:
+        dlo = ilo
+    if dhi > ihi:
+        dhi = ihi
+    return ilo, ihi, dlo, dhi
+
+
+@numba.njit(cache=True)
 def _draw_row(trow, shapes, stripes, r, w, tab, hint):
     """Draw every shape (and its stripe, where ``stripes`` has one) into row ``r`` of ``trow``, in order.
 
@@ -669,16 +684,8 @@ def _draw_row(trow, shapes, stripes, r, w, tab, hint):
     for k in range(shapes.shape[0]):
         sh = shapes[k]
         if r >= sh[ROW0] and r <= sh[ROW1]:
-            ilo, ihi, dlo, dhi = _row_spans(sh, float(r), w)
-            if ilo < 0:
-                ilo = 0
-            if ihi > w - 1:
-                ihi = w - 1
+            ilo, ihi, dlo, dhi = _image_spans(sh, r, w)
             if ihi >= ilo:
-                if dlo < ilo:
-                    dlo = ilo
-                if dhi > ihi:
-                    dhi = ihi
                 if ilo < lo_all:
                     lo_all = ilo
                 if ihi > hi_all:
@@ -752,14 +759,122 @@ def _stripe_run(trow, st, yrow, width):
     return ilo, ihi
 
 
+@numba.njit(cache=True)
+def static_layers(shapes, w, h, tab):
+    """What drawing each of ``shapes`` does to a row, kept to be replayed by :func:`_replay_row`.
+
+    A shape multiplies the pixels of its band by ``1 - opacity c`` (float64,
+    ``c`` its coverage) and those of its deep interior by ``1 - opacity``
+    (float32).  The factors are those :func:`_draw_row` computes for the
+    shape alone on a row of ones, so replaying them is bit for bit the same
+    drawing wherever the shape's coverage does not depend on what was drawn
+    before it: a shape drawn first, or a disk (whose coverage uses no hint
+    from the previous pixel).
+
+    Parameters
+    ----------
+    shapes : ndarray (L, NPARAM)
+    w, h : int
+        Image size (px).
+    tab : ndarray (3, n), :func:`psi_tables`
+
+    Returns
+    -------
+    tuple
+        ``meta`` int64 (L, 3): first row, number of rows and index of the
+        first row in ``spans``; ``spans`` int64 (R, 5): ``ilo, ihi, dlo,
+        dhi`` (:func:`_image_spans`) and the offset of the row's factors in
+        ``factors`` (float64, the band's columns left to right, the deep
+        interior left out); ``keep`` float32 (L,): ``1 - opacity``.
+    """
+    n = shapes.shape[0]
+    meta = np.zeros((n, 3), dtype=np.int64)
+    keep = np.empty(n, dtype=np.float32)
+    nrows = 0
+    for k in range(n):
+        r0 = max(int(math.ceil(shapes[k, ROW0])), 0)
+        r1 = min(int(math.floor(shapes[k, ROW1])), h - 1)
+        meta[k, 0] = r0
+        meta[k, 1] = max(r1 - r0 + 1, 0)
+        meta[k, 2] = nrows
+        nrows += meta[k, 1]
+        keep[k] = np.float32(1.0 - shapes[k, OPA])
+    spans = np.zeros((nrows, 5), dtype=np.int64)
+    nfac = 0
+    for k in range(n):
+        for i in range(meta[k, 1]):
+            ilo, ihi, dlo, dhi = _image_spans(shapes[k], meta[k, 0] + i, w)
+            row = spans[meta[k, 2] + i]
+            row[0], row[1], row[2], row[3], row[4] = ilo, ihi, dlo, dhi, nfac
+            if ihi >= ilo:
+                nfac += ihi - ilo + 1 - (dhi - dlo + 1 if dhi >= dlo else 0)
+    factors = np.empty(nfac, dtype=np.float64)
+    buf = np.ones(w)
+    hint = np.zeros(6)
+    for k in range(n):
+        sh = shapes[k]
+        for i in range(meta[k, 1]):
+            ilo, ihi, dlo, dhi, off = spans[meta[k, 2] + i]
+            if ihi < ilo:
+                continue
+            yrow = float(meta[k, 0] + i)
+            if dhi >= dlo:
+                _shape_run(buf, sh, yrow, ilo, dlo - 1, tab, hint)
+                _shape_run(buf, sh, yrow, dhi + 1, ihi, tab, hint)
+                factors[off : off + dlo - ilo] = buf[ilo:dlo]
+                factors[off + dlo - ilo : off + dlo - ilo + ihi - dhi] = buf[dhi + 1 : ihi + 1]
+            else:
+                _shape_run(buf, sh, yrow, ilo, ihi, tab, hint)
+                factors[off : off + ihi - ilo + 1] = buf[ilo : ihi + 1]
+            buf[ilo : ihi + 1] = 1.0
+    return meta, spans, factors, keep
+
+
+@numba.njit(cache=True)
+def _replay_row(trow, layers, r, lo_all, hi_all):
+    """Multiply row ``r`` of ``trow`` by the factors of :func:`static_layers`, in order; widen ``(lo_all, hi_all)``
+    to the columns touched and return it."""
+    meta, spans, factors, keep = layers
+    for k in range(meta.shape[0]):
+        i = r - meta[k, 0]
+        if i < 0 or i >= meta[k, 1]:
+            continue
+        ilo, ihi, dlo, dhi, off = spans[meta[k, 2] + i]
+        if ihi < ilo:
+            continue
+        if ilo < lo_all:
+            lo_all = ilo
+        if ihi > hi_all:
+            hi_all = ihi
+        if dhi < dlo:
+            dlo = ihi + 1
+            dhi = ihi
+        for x in range(ilo, dlo):
+            trow[x] *= factors[off + x - ilo]
+        kk = keep[k]
+        for x in range(dlo, dhi + 1):
+            trow[x] *= kk
+        off += dlo - ilo - dhi - 1
+        for x in range(dhi + 1, ihi + 1):
+            trow[x] *= factors[off + x]
+    return lo_all, hi_all
+
+
 @numba.njit(cache=True, nogil=True)
-def render_view(out, shapes, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn):
-    """Render one view into ``out`` (H, W) uint8/uint16.
+def render_view(out, head, shapes, tail, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn,
+                r0, step):
+    """Render rows ``r0, r0 + step, ...`` of one view into ``out`` (H, W) uint8/uint16.
 
     Parameters
     ----------
     out : ndarray (H, W)
+    head : tuple
+        :func:`static_layers` of the first shape drawn (or of none), replayed
+        before ``shapes``.
     shapes : ndarray (K, NPARAM)
+        The shapes drawn, in order.
+    tail : tuple
+        :func:`static_layers` of disks drawn after ``shapes`` (the dust).
     tab : ndarray (3, n), :func:`psi_tables`
     zfield : ndarray (Hz, Wz) int8
         Standard normal samples in units of the noise scale, read row
@@ -771,13 +886,19 @@ def render_view(out, shapes, tab, zfield, src_rows, col_offs, flips, vu, vv, bla
         Black level, background signal above black at the centre (DN), read
         noise variance and DN per electron, both times the squared noise
         scale, and the largest code.
+    r0, step : int
+        The rows rendered (the others of ``out`` are left as they are).
     """
     h, w = out.shape
     trow = np.ones(w, dtype=np.float32)
     hint = np.zeros(6)
     none = np.zeros((0, NSTRIPE))
-    for r in range(h):
-        lo_all, hi_all = _draw_row(trow, shapes, none, r, w, tab, hint)
+    for r in range(r0, h, step):
+        lo_all, hi_all = _replay_row(trow, head, r, w, -1)
+        lo, hi = _draw_row(trow, shapes, none, r, w, tab, hint)
+        lo_all = min(lo_all, lo)
+        hi_all = max(hi_all, hi)
+        lo_all, hi_all = _replay_row(trow, tail, r, lo_all, hi_all)
         _output_row(out[r], trow, zfield[src_rows[r]], col_offs[r], flips[r], vu, vv[r], black, s0, read_var, gain, max_dn)
         if hi_all >= lo_all:
             trow[lo_all : hi_all + 1] = 1.0
@@ -785,7 +906,7 @@ def render_view(out, shapes, tab, zfield, src_rows, col_offs, flips, vu, vv, bla
 
 @numba.njit(cache=True, nogil=True)
 def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain,
-                      max_dn):
+                      max_dn, r0, step):
     """Render one view with an uneven light, specular stripes and an exposure of several instants.
 
     Parameters
@@ -801,7 +922,7 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
     field : ndarray (6,)
         ``[1, g_X, g_Y, c_XX, c_XY, c_YY]`` of the light's field
         (:class:`synth_images.Illumination`).
-    tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn
+    tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn, r0, step
         As :func:`render_view` (``s0`` times this frame's lamp brightness).
 
     Each row's relative radiance (1 for the bare back light) is composited
@@ -822,7 +943,7 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
     vc = 0.5 * (h - 1)
     inv_u = 1.0 / uc if uc > 0 else 0.0
     inv_v = 1.0 / vc if vc > 0 else 0.0
-    for r in range(h):
+    for r in range(r0, h, step):
         lo_row = w
         hi_row = -1
         for n in range(nsub):

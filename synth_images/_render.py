@@ -176,7 +176,7 @@ def _body_shape(cam, optics, focus, body: Part):
 
 
 def _view_shapes(scene: Scene, camera: str):
-    """Outlines of the dark bodies (by name) and the kernel's parameter block of the view."""
+    """Outlines of the dark bodies (by name) and the kernel's parameter blocks of the view: the bodies, the dust."""
     cam = scene.calibration.cameras[camera]
     optics = scene.optics
     focus = optics.focus_um(camera)
@@ -186,9 +186,40 @@ def _view_shapes(scene: Scene, camera: str):
         outlines[name], p = _body_shape(cam, optics, focus, body)
         if p is not None:
             rows.append(p)
-    rows.extend(_dust_shapes(optics.dust, camera, cam.image_size_px))
     shapes = np.array(rows, dtype=np.float64).reshape(len(rows), K.NPARAM)
-    return outlines, shapes
+    return outlines, shapes, _dust_shapes(optics.dust, camera, cam.image_size_px)
+
+
+@functools.lru_cache(maxsize=16)
+def _static_layers(key: bytes, size: tuple[int, int]) -> tuple:
+    """:func:`K.static_layers` of the shapes whose parameters are the bytes ``key`` (a pure function of the key)."""
+    if not key:
+        return _NO_LAYERS
+    w, h = size
+    return K.static_layers(np.frombuffer(key).reshape(-1, K.NPARAM), w, h, _TABLES)
+
+
+_NO_LAYERS = (np.zeros((0, 3), np.int64), np.zeros((0, 5), np.int64), np.zeros(0), np.zeros(0, np.float32))
+#: The first-drawn shapes of the last frames (keys of :func:`_static_layers`): a shape seen again is replayed.
+_RECENT_HEADS: dict[tuple[bytes, tuple[int, int]], None] = {}
+
+
+def _split_head(shapes: np.ndarray, size: tuple[int, int]):
+    """``(head, rest)``: the first shape as :func:`_static_layers` when the last frames drew it too, else none.
+
+    A shape drawn first covers a row of ones, so replaying its factors is
+    the same drawing bit for bit; a part that moves from frame to frame is
+    never seen twice and costs nothing to look for.
+    """
+    if len(shapes) == 0:
+        return _NO_LAYERS, shapes
+    key = (shapes[0].tobytes(), size)
+    if key in _RECENT_HEADS:
+        return _static_layers(*key), shapes[1:]
+    _RECENT_HEADS[key] = None
+    while len(_RECENT_HEADS) > 8:
+        del _RECENT_HEADS[next(iter(_RECENT_HEADS))]
+    return _NO_LAYERS, shapes
 
 
 #: The metal bodies, which show a specular stripe (the platform, a plate seen edge-on, does not).
@@ -332,6 +363,7 @@ def render_pair(scene: Scene, rng) -> RenderedPair:
     illumination = scene.optics.illumination
     field = illumination.coefficients if illumination is not None else np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     jobs = []
+    futures = []
     for camera in CAMERAS:
         cam = scene.calibration.cameras[camera]
         w, h = cam.image_size_px
@@ -358,20 +390,26 @@ def render_pair(scene: Scene, rng) -> RenderedPair:
                 float(max_dn),
             )
         else:
-            outlines, shapes = _view_shapes(scene, camera)
+            outlines, shapes, dust = _view_shapes(scene, camera)
+            head, shapes = _split_head(shapes, cam.image_size_px)
+            tail = _static_layers(dust.tobytes(), cam.image_size_px)
             kernel = K.render_view
-            args = (out, shapes, _TABLES, *noise, black, s0, read_var * NOISE_SCALE**2, gain * NOISE_SCALE**2, float(max_dn))
+            args = (out, head, shapes, tail, _TABLES, *noise, black, s0, read_var * NOISE_SCALE**2, gain * NOISE_SCALE**2,
+                    float(max_dn))
         jobs.append((camera, outlines, kernel, args))
-    # the kernel releases the GIL: camera j renders on a worker thread while camera i renders here
-    future = _pool().submit(jobs[1][2], *jobs[1][3])
-    jobs[0][2](*jobs[0][3])
-    future.result()
+        # the kernels release the GIL: a worker thread renders the even rows of both views while this one renders the
+        # odd rows (each row is drawn from a row of ones, whatever rows were drawn before it)
+        futures.append(_pool().submit(kernel, *args, 0, 2))
+    for _, _, kernel, args in jobs:
+        kernel(*args, 1, 2)
+    for future in futures:
+        future.result()
     return RenderedPair(jobs[0][3][0], jobs[1][3][0], scene, {camera: outlines for camera, outlines, _, _ in jobs})
 
 
 @functools.lru_cache(maxsize=1)
 def _pool() -> ThreadPoolExecutor:
-    """The one worker thread that renders camera j (created on first use)."""
+    """The one worker thread that renders the even rows (created on first use)."""
     return ThreadPoolExecutor(max_workers=1, thread_name_prefix="synth_images")
 
 
