@@ -1,9 +1,10 @@
 """The renderer's caches: noise fields and vignetting profiles.
 
-These are the only state of the renderer.  Each is a pure function of its
-key, built on first use and kept for the life of the process
-(:func:`functools.lru_cache`), so :func:`synth_images.render_pair` stays a
-pure function of ``(scene, rng)``.
+These and the shapes the renderer replays (``_render._static_layers``)
+are its only state.  Each is a pure function of its key, built on first
+use and kept for the life of the process (:func:`functools.lru_cache`), so
+:func:`synth_images.render_pair` stays a pure function of ``(scene, rng)``
+(which shapes are replayed changes its speed, never its images).
 
 Noise field (key: image size and camera)
     A field of ``(H + 256) x (W + 256)`` standard normal samples, stored as

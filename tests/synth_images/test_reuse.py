@@ -1,0 +1,70 @@
+"""What the renderer reuses (replayed shapes, rows shared by two threads) draws the same images, bit for bit."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from synth_images import _kernels as K
+from synth_images import _render as R
+from synth_images import Dust, load_scenario, render_pair
+from synth_images._noise import NOISE_SCALE, draw_noise_offsets, noise_field, vignetting_profiles
+
+DATA = Path(__file__).resolve().parents[2] / "data" / "scenarios"
+
+
+def _live_view(scene, camera, rng):
+    """One view with every shape drawn (none replayed), all rows in one pass on this thread."""
+    sensor = scene.sensor
+    cam = scene.calibration.cameras[camera]
+    w, h = cam.image_size_px
+    src_rows, col_offs, flips = draw_noise_offsets(rng, h)
+    vu, vv = vignetting_profiles(w, h, scene.optics.vignetting)
+    _, bodies, dust = R._view_shapes(scene, camera)
+    out = np.empty((h, w), dtype=sensor.dtype)
+    K.render_view(out, R._NO_LAYERS, np.concatenate([bodies, dust]), R._NO_LAYERS, R._TABLES, noise_field(w, h, camera),
+                  src_rows, col_offs, flips, vu, vv, sensor.black_level * sensor.max_dn,
+                  (scene.optics.background - sensor.black_level) * sensor.max_dn,
+                  (sensor.read_noise_e * sensor.gain_dn_per_e) ** 2 * NOISE_SCALE**2, sensor.gain_dn_per_e * NOISE_SCALE**2,
+                  float(sensor.max_dn), 0, 1)
+    return out
+
+
+@pytest.mark.parametrize("name", ["noisy-defocus", "clean"])
+def test_render_pair_draws_what_drawing_every_shape_draws(name):
+    # consecutive frames: the platform (drawn first, still) is replayed from the second on, the dust always
+    sc = load_scenario(DATA / f"{name}.toml")
+    R._RECENT_HEADS.clear()
+    hits = R._static_layers.cache_info().hits
+    for k in (10, 11, 12):
+        scene, _ = sc.scene(k)
+        pair = render_pair(scene, np.random.default_rng(k))
+        rng = np.random.default_rng(k)
+        for camera in R.CAMERAS:
+            live = _live_view(scene, camera, rng)
+            assert pair.image(camera).tobytes() == live.tobytes(), (name, k, camera)
+    assert R._static_layers.cache_info().hits > hits  # the replay was exercised
+
+
+def test_replayed_layers_are_the_shapes_drawn():
+    # a row of ones times the replayed factors of each shape alone, against drawing the shape (float32 rows compared);
+    # the bodies of a scene, the same made half transparent (a deep interior that is not black) and large specks
+    sc = load_scenario(DATA / "noisy-defocus.toml")
+    scene, _ = sc.scene(20)
+    _, bodies, _ = R._view_shapes(scene, "j")
+    w, h = scene.calibration.cameras["j"].image_size_px
+    specks = R._dust_shapes(Dust(count=6, radius_px=(20.0, 40.0), opacity=(0.2, 0.6), sigma_px=1.0, seed=3), "j", (w, h))
+    translucent = bodies.copy()
+    translucent[:, K.OPA] = 0.5
+    shapes = np.concatenate([bodies, translucent, specks])
+    layers = K.static_layers(shapes, w, h, R._TABLES)
+    none = np.zeros((0, K.NSTRIPE))
+    hint = np.zeros(6)
+    for k in range(len(shapes)):
+        one = tuple(np.ascontiguousarray(a) for a in (layers[0][k : k + 1], layers[1], layers[2], layers[3][k : k + 1]))
+        for r in range(max(int(shapes[k, K.ROW0]), 0), min(int(shapes[k, K.ROW1]), h - 1) + 1, 7):
+            drawn = np.ones(w, np.float32)
+            replayed = np.ones(w, np.float32)
+            K._draw_row(drawn, shapes[k : k + 1], none, r, w, R._TABLES, hint)
+            K._replay_row(replayed, one, r, w, -1)
+            assert drawn.tobytes() == replayed.tobytes(), (k, r)
