@@ -561,6 +561,49 @@ def _output_row(orow, trow, zrow, off, flip, vu, vvr, black, s0, read_var, gain,
 
 
 @numba.njit(cache=True)
+def _inner_columns(sh, yrow, end):
+    """Columns ``(lo, hi)`` of row ``yrow`` that :func:`coverage_at` finds covered (exactly 1) before any arc.
+
+    They are the pixels whose centres lie in the end ellipse (``end`` 0) or
+    the far one (``end`` 1) shrunk about its centre to ``k E``, ``k = 1 -
+    reach / b``, with ``reach`` (plus 1e-6 px for rounding) the largest
+    band half-width ``0.71 + 4 sigma`` over the axis positions of that
+    ellipse (sigma is convex along the axis: its largest at an end).  Such a
+    pixel passes :func:`coverage_at`'s test ``g <= (1 - reach / b)^2`` of
+    that end, or, where it is not within reach of that end's arc, lies
+    between the arcs with ``|mu| <= k wh <= wh - reach`` (a body longer than
+    ``ht + |lt| + reach``): covered either way, without the arcs' hint.
+    ``(1, 0)`` (none) for a flat ellipse, a disk, or one thinner than reach.
+    """
+    length = sh[LEN]
+    b = sh[BX]
+    ht = sh[HT]
+    if end == 0:
+        s_lo, s_hi = 0.0, min(ht, length)
+    else:
+        s_lo, s_hi = max(length - ht, 0.0), length
+    reach = 0.71 + _BAND_SIGMAS * max(_sigma_at(sh, s_lo), _sigma_at(sh, s_hi)) + 1e-6
+    if not (b >= _FLAT_B and b > reach and length > ht + abs(sh[LT]) + reach):
+        return 1, 0
+    k = 1.0 - reach * sh[INVB]
+    cx = sh[P0X] + end * length * sh[TX]
+    py = yrow - (sh[P0Y] + end * length * sh[TY])
+    e1x = sh[E1X]
+    e1y = sh[E1Y]
+    ia2 = sh[INVA] * sh[INVA]
+    ib2 = sh[INVB] * sh[INVB]
+    # g(x) = (q1 / a)^2 + (q2 / b)^2 <= k^2, a quadratic in px = x - cx
+    qa = e1x * e1x * ia2 + e1y * e1y * ib2
+    qb = 2.0 * py * e1x * e1y * (ia2 - ib2)
+    qc = py * py * (e1y * e1y * ia2 + e1x * e1x * ib2) - k * k
+    disc = qb * qb - 4.0 * qa * qc
+    if disc <= 0.0:
+        return 1, 0
+    sq = math.sqrt(disc)
+    return int(math.ceil(cx + (-qb - sq) / (2.0 * qa))), int(math.floor(cx + (-qb + sq) / (2.0 * qa)))
+
+
+@numba.njit(cache=True)
 def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
     """Multiply ``trow[x0:x1+1]`` by the transmission of one shape (pixels of row ``yrow``).
 
@@ -569,8 +612,9 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
     pixels (one call) uses the blur of its first one, and when the limb is steeper
     than 45 degrees (``|n_u| = w1``) consecutive pixels share two of the four
     ``Psi`` values of :func:`_edge_coverage` (their abscissae differ by
-    exactly ``w1``).  All other pixels go through :func:`coverage_at`.
-    Pixels already black are skipped: drawing the large occluders first
+    exactly ``w1``).  All other pixels go through :func:`coverage_at`, but for
+    those deep in an end ellipse (:func:`_inner_columns`), which it would
+    find covered.  Pixels already black are skipped: drawing the large occluders first
     (platform, gripper) saves the work behind them.
     """
     tx, ty, nx, ny, px, py, lam, mu = _axis_frame(sh, float(x0), yrow)
@@ -594,6 +638,8 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
     inv_sigma = 0.0
     reach = 0.0
     pa = pb = pc = pd = 0.0
+    in0, in1 = _inner_columns(sh, yrow, 0)
+    far0, far1 = _inner_columns(sh, yrow, 1)
     for x in range(x0, x1 + 1):
         if trow[x] == 0.0:  # already black (a shape drawn before covers it): nothing to multiply
             valid = False
@@ -651,7 +697,10 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
                 side = sgn
         else:
             valid = False
-            trow[x] *= 1.0 - opa * coverage_at(sh, float(x), yrow, tab, hint)
+            if (x >= in0 and x <= in1) or (x >= far0 and x <= far1):
+                trow[x] *= 1.0 - opa  # coverage_at's 1.0, exactly
+            else:
+                trow[x] *= 1.0 - opa * coverage_at(sh, float(x), yrow, tab, hint)
         lam += tx
         mu += nx
 

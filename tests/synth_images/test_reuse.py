@@ -68,3 +68,25 @@ def test_replayed_layers_are_the_shapes_drawn():
             K._draw_row(drawn, shapes[k : k + 1], none, r, w, R._TABLES, hint)
             K._replay_row(replayed, one, r, w, -1)
             assert drawn.tobytes() == replayed.tobytes(), (k, r)
+
+
+@pytest.mark.parametrize("name", ["paper-sim", "noisy-defocus", "harsh", "blocking"])
+def test_inner_columns_are_pixels_coverage_at_finds_covered_without_the_arcs(name):
+    # every column named is one coverage_at returns exactly 1.0 for, and leaves the arcs' hint as it was
+    sc = load_scenario(DATA / f"{name}.toml")
+    found = 0
+    for k in (0, sc.run.n_frames // 2):
+        scene, _ = sc.scene(k)
+        for camera in R.CAMERAS:
+            w, h = scene.calibration.cameras[camera].image_size_px
+            for sh in R._view_shapes(scene, camera)[1]:
+                for r in range(max(int(sh[K.ROW0]), 0), min(int(sh[K.ROW1]), h - 1) + 1, 3):
+                    for end in (0, 1):
+                        lo, hi = K._inner_columns(sh, float(r), end)
+                        for x in range(max(lo, 0), min(hi, w - 1) + 1):
+                            hint = np.array([0.6, 0.8, 1.0, 0.6, 0.8, 1.0])
+                            assert K.coverage_at(sh, float(x), float(r), R._TABLES, hint) == 1.0, (k, camera, r, x)
+                            assert hint.tolist() == [0.6, 0.8, 1.0, 0.6, 0.8, 1.0], (k, camera, r, x)
+                            found += 1
+    if name == "paper-sim":
+        assert found > 1000  # its b, seen obliquely, has a wide end ellipse
