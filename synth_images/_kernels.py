@@ -76,7 +76,7 @@ import numba
 import numpy as np
 from scipy.special import ndtr
 
-__all__ = ["NPARAM", "NSTRIPE", "psi_tables", "static_layers", "render_view", "render_view_harsh", "coverage_at"]
+__all__ = ["NPARAM", "NSTRIPE", "psi_tables", "layer_spans", "render_view", "render_view_harsh", "coverage_at"]
 
 # --- layout of one shape's parameter vector (all in px of the view) --------
 P0X, P0Y = 0, 1  # image of the end-disk centre
@@ -604,8 +604,11 @@ def _inner_columns(sh, yrow, end):
 
 
 @numba.njit(cache=True)
-def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
+def _shape_run(trow, sh, yrow, x0, x1, tab, hint, fac, fbase):
     """Multiply ``trow[x0:x1+1]`` by the transmission of one shape (pixels of row ``yrow``).
+
+    Where ``fac`` is not empty, each pixel's factor (float64 ``1 - opacity c``)
+    is also written to ``fac[fbase + x]`` (on a row of ones, which skips none).
 
     Pixels between the end arcs (``lt + band < lam < length - lt - band``)
     see only the limbs, whose signed distance is ``|mu| - wh``: a run of such
@@ -640,9 +643,14 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
     pa = pb = pc = pd = 0.0
     in0, in1 = _inner_columns(sh, yrow, 0)
     far0, far1 = _inner_columns(sh, yrow, 1)
+    record = fac.shape[0] > 0
     for x in range(x0, x1 + 1):
+        f = 1.0
         if trow[x] == 0.0:  # already black (a shape drawn before covers it): nothing to multiply
             valid = False
+            lam += tx
+            mu += nx
+            continue
         elif lam > lt + band and lam < length - lt - band:
             if sigma < 0.0:
                 sigma = _sigma_at(sh, lam)
@@ -653,7 +661,7 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
             if d >= reach:
                 valid = False
             elif d <= -reach:
-                trow[x] *= 1.0 - opa
+                f = 1.0 - opa
                 valid = False
             else:
                 y = -d
@@ -692,15 +700,18 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
                     c = 0.0
                 elif c > 1.0:
                     c = 1.0
-                trow[x] *= 1.0 - opa * c
+                f = 1.0 - opa * c
                 valid = True
                 side = sgn
         else:
             valid = False
             if (x >= in0 and x <= in1) or (x >= far0 and x <= far1):
-                trow[x] *= 1.0 - opa  # coverage_at's 1.0, exactly
+                f = 1.0 - opa  # coverage_at's 1.0, exactly
             else:
-                trow[x] *= 1.0 - opa * coverage_at(sh, float(x), yrow, tab, hint)
+                f = 1.0 - opa * coverage_at(sh, float(x), yrow, tab, hint)
+        trow[x] *= f  # (by 1.0 where the shape does not reach: the same value)
+        if record:
+            fac[fbase + x] = f
         lam += tx
         mu += nx
 
@@ -721,11 +732,12 @@ def _image_spans(sh, r, w):
 
 
 @numba.njit(cache=True)
-def _draw_row(trow, shapes, stripes, r, w, tab, hint):
+def _draw_row(trow, shapes, stripes, r, w, tab, hint, nofac):
     """Draw every shape (and its stripe, where ``stripes`` has one) into row ``r`` of ``trow``, in order.
 
     Returns the range ``(lo, hi)`` of columns touched (``hi < lo``: none).
-    ``stripes`` has a row per shape or none at all (shape (0, NSTRIPE)).
+    ``stripes`` has a row per shape or none at all (shape (0, NSTRIPE));
+    ``nofac`` is an empty float64 array (:func:`_shape_run` records nothing).
     """
     lo_all = w
     hi_all = -1
@@ -740,14 +752,14 @@ def _draw_row(trow, shapes, stripes, r, w, tab, hint):
                 if ihi > hi_all:
                     hi_all = ihi
                 if dhi >= dlo:
-                    _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint)
+                    _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint, nofac, 0)
                     deep = trow[dlo : dhi + 1]  # a slice: the loop vectorises
                     keep = np.float32(1.0 - sh[OPA])
                     for x in range(deep.shape[0]):
                         deep[x] *= keep
-                    _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint)
+                    _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint, nofac, 0)
                 else:
-                    _shape_run(trow, sh, float(r), ilo, ihi, tab, hint)
+                    _shape_run(trow, sh, float(r), ilo, ihi, tab, hint, nofac, 0)
         if with_stripes and stripes[k, S_PEAK] > 0.0:
             slo, shi = _stripe_run(trow, stripes[k], float(r), w)
             if shi >= slo:
@@ -809,32 +821,31 @@ def _stripe_run(trow, st, yrow, width):
 
 
 @numba.njit(cache=True)
-def static_layers(shapes, w, h, tab):
-    """What drawing each of ``shapes`` does to a row, kept to be replayed by :func:`_replay_row`.
+def layer_spans(shapes, w, h):
+    """Room for what drawing each of ``shapes`` does to a row, to be recorded and replayed by :func:`_layer_row`.
 
     A shape multiplies the pixels of its band by ``1 - opacity c`` (float64,
     ``c`` its coverage) and those of its deep interior by ``1 - opacity``
-    (float32).  The factors are those :func:`_draw_row` computes for the
-    shape alone on a row of ones, so replaying them is bit for bit the same
-    drawing wherever the shape's coverage does not depend on what was drawn
-    before it: a shape drawn first, or a disk (whose coverage uses no hint
-    from the previous pixel).
+    (float32).  Recorded on a row of ones, the band's factors replay bit for
+    bit the same drawing wherever the shape's coverage does not depend on
+    what was drawn before it: a shape drawn first, or a disk (whose coverage
+    uses no hint from the previous pixel).
 
     Parameters
     ----------
     shapes : ndarray (L, NPARAM)
     w, h : int
         Image size (px).
-    tab : ndarray (3, n), :func:`psi_tables`
 
     Returns
     -------
     tuple
-        ``meta`` int64 (L, 3): first row, number of rows and index of the
-        first row in ``spans``; ``spans`` int64 (R, 5): ``ilo, ihi, dlo,
-        dhi`` (:func:`_image_spans`) and the offset of the row's factors in
-        ``factors`` (float64, the band's columns left to right, the deep
-        interior left out); ``keep`` float32 (L,): ``1 - opacity``.
+        ``shapes``; ``meta`` int64 (L, 3): first row, number of rows and
+        index of the first row in ``spans``; ``spans`` int64 (R, 5): ``ilo,
+        ihi, dlo, dhi`` (:func:`_image_spans`) and the offset of the row's
+        factors in ``factors`` (float64, unset until recorded: the band's
+        columns left to right, the deep interior left out); ``keep`` float32
+        (L,): ``1 - opacity``.
     """
     n = shapes.shape[0]
     meta = np.zeros((n, 3), dtype=np.int64)
@@ -857,33 +868,18 @@ def static_layers(shapes, w, h, tab):
             row[0], row[1], row[2], row[3], row[4] = ilo, ihi, dlo, dhi, nfac
             if ihi >= ilo:
                 nfac += ihi - ilo + 1 - (dhi - dlo + 1 if dhi >= dlo else 0)
-    factors = np.empty(nfac, dtype=np.float64)
-    buf = np.ones(w)
-    hint = np.zeros(6)
-    for k in range(n):
-        sh = shapes[k]
-        for i in range(meta[k, 1]):
-            ilo, ihi, dlo, dhi, off = spans[meta[k, 2] + i]
-            if ihi < ilo:
-                continue
-            yrow = float(meta[k, 0] + i)
-            if dhi >= dlo:
-                _shape_run(buf, sh, yrow, ilo, dlo - 1, tab, hint)
-                _shape_run(buf, sh, yrow, dhi + 1, ihi, tab, hint)
-                factors[off : off + dlo - ilo] = buf[ilo:dlo]
-                factors[off + dlo - ilo : off + dlo - ilo + ihi - dhi] = buf[dhi + 1 : ihi + 1]
-            else:
-                _shape_run(buf, sh, yrow, ilo, ihi, tab, hint)
-                factors[off : off + ihi - ilo + 1] = buf[ilo : ihi + 1]
-            buf[ilo : ihi + 1] = 1.0
-    return meta, spans, factors, keep
+    return shapes, meta, spans, np.empty(nfac), keep
 
 
 @numba.njit(cache=True)
-def _replay_row(trow, layers, r, lo_all, hi_all):
-    """Multiply row ``r`` of ``trow`` by the factors of :func:`static_layers`, in order; widen ``(lo_all, hi_all)``
-    to the columns touched and return it."""
-    meta, spans, factors, keep = layers
+def _layer_row(trow, ones, layers, record, r, tab, hint, lo_all, hi_all):
+    """Multiply row ``r`` of ``trow`` by the factors of :func:`layer_spans`, shape after shape.
+
+    With ``record``, each shape's factors are first recorded by drawing it
+    on ``ones`` (a row of ones, left so).  Widens ``(lo_all, hi_all)`` to the
+    columns touched and returns it.
+    """
+    shapes, meta, spans, factors, keep = layers
     for k in range(meta.shape[0]):
         i = r - meta[k, 0]
         if i < 0 or i >= meta[k, 1]:
@@ -898,32 +894,39 @@ def _replay_row(trow, layers, r, lo_all, hi_all):
         if dhi < dlo:
             dlo = ihi + 1
             dhi = ihi
+        right = off + dlo - ilo - dhi - 1  # factors[right + x] is column x of the run right of the deep interior
+        if record:
+            _shape_run(ones, shapes[k], float(r), ilo, dlo - 1, tab, hint, factors, off - ilo)
+            _shape_run(ones, shapes[k], float(r), dhi + 1, ihi, tab, hint, factors, right)
+            ones[ilo : ihi + 1] = 1.0
         for x in range(ilo, dlo):
             trow[x] *= factors[off + x - ilo]
         kk = keep[k]
         for x in range(dlo, dhi + 1):
             trow[x] *= kk
-        off += dlo - ilo - dhi - 1
         for x in range(dhi + 1, ihi + 1):
-            trow[x] *= factors[off + x]
+            trow[x] *= factors[right + x]
     return lo_all, hi_all
 
 
 @numba.njit(cache=True, nogil=True)
-def render_view(out, head, shapes, tail, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn,
-                r0, step):
+def render_view(out, head, shapes, tail, record, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain,
+                max_dn, r0, step):
     """Render rows ``r0, r0 + step, ...`` of one view into ``out`` (H, W) uint8/uint16.
 
     Parameters
     ----------
     out : ndarray (H, W)
     head : tuple
-        :func:`static_layers` of the first shape drawn (or of none), replayed
+        :func:`layer_spans` of the first shape drawn (or of none), replayed
         before ``shapes``.
     shapes : ndarray (K, NPARAM)
         The shapes drawn, in order.
     tail : tuple
-        :func:`static_layers` of disks drawn after ``shapes`` (the dust).
+        :func:`layer_spans` of disks drawn after ``shapes`` (the dust).
+    record : ndarray bool (2,)
+        Whether the factors of ``head`` and of ``tail`` are to be recorded
+        (in this call's rows) before they are replayed.
     tab : ndarray (3, n), :func:`psi_tables`
     zfield : ndarray (Hz, Wz) int8
         Standard normal samples in units of the noise scale, read row
@@ -940,14 +943,16 @@ def render_view(out, head, shapes, tail, tab, zfield, src_rows, col_offs, flips,
     """
     h, w = out.shape
     trow = np.ones(w, dtype=np.float32)
+    ones = np.ones(w, dtype=np.float32)
     hint = np.zeros(6)
     none = np.zeros((0, NSTRIPE))
+    nofac = np.zeros(0)
     for r in range(r0, h, step):
-        lo_all, hi_all = _replay_row(trow, head, r, w, -1)
-        lo, hi = _draw_row(trow, shapes, none, r, w, tab, hint)
+        lo_all, hi_all = _layer_row(trow, ones, head, record[0], r, tab, hint, w, -1)
+        lo, hi = _draw_row(trow, shapes, none, r, w, tab, hint, nofac)
         lo_all = min(lo_all, lo)
         hi_all = max(hi_all, hi)
-        lo_all, hi_all = _replay_row(trow, tail, r, lo_all, hi_all)
+        lo_all, hi_all = _layer_row(trow, ones, tail, record[1], r, tab, hint, lo_all, hi_all)
         _output_row(out[r], trow, zfield[src_rows[r]], col_offs[r], flips[r], vu, vv[r], black, s0, read_var, gain, max_dn)
         if hi_all >= lo_all:
             trow[lo_all : hi_all + 1] = 1.0
@@ -987,6 +992,7 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
     rad = np.empty(w, dtype=np.float32)
     hint = np.zeros(6)
     none = np.zeros((0, NSTRIPE))
+    nofac = np.zeros(0)
     inv_n = 1.0 / nsub
     uc = 0.5 * (w - 1)
     vc = 0.5 * (h - 1)
@@ -996,7 +1002,7 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
         lo_row = w
         hi_row = -1
         for n in range(nsub):
-            lo, hi = _draw_row(trow, shapes[n], stripes[n], r, w, tab, hint)
+            lo, hi = _draw_row(trow, shapes[n], stripes[n], r, w, tab, hint, nofac)
             for x in range(lo, hi + 1):
                 acc[x] += trow[x] - 1.0
                 trow[x] = 1.0
@@ -1004,7 +1010,7 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
                 lo_row = lo
             if hi > hi_row:
                 hi_row = hi
-        lo_dust, hi_dust = _draw_row(trow, dust, none, r, w, tab, hint)
+        lo_dust, hi_dust = _draw_row(trow, dust, none, r, w, tab, hint, nofac)
         y = (r - vc) * inv_v
         a0 = field[0] + field[2] * y + field[5] * y * y
         a1 = field[1] + field[4] * y

@@ -1,6 +1,6 @@
 """The renderer's caches: noise fields and vignetting profiles.
 
-These and the shapes the renderer replays (``_render._static_layers``)
+These and the shapes the renderer replays (``_render._layers``)
 are its only state.  Each is a pure function of its key, built on first
 use and kept for the life of the process (:func:`functools.lru_cache`), so
 :func:`synth_images.render_pair` stays a pure function of ``(scene, rng)``

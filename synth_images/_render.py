@@ -190,22 +190,36 @@ def _view_shapes(scene: Scene, camera: str):
     return outlines, shapes, _dust_shapes(optics.dust, camera, cam.image_size_px)
 
 
+@dataclass(eq=False)
+class _Layers:
+    """Shapes the kernels replay (:func:`K.layer_spans`) and whether their factors have been recorded."""
+
+    arrays: tuple
+    recorded: bool = False
+
+
+_NO_LAYERS = _Layers(
+    (np.zeros((0, K.NPARAM)), np.zeros((0, 3), np.int64), np.zeros((0, 5), np.int64), np.zeros(0), np.zeros(0, np.float32)),
+    recorded=True,
+)
+
+
 @functools.lru_cache(maxsize=16)
-def _static_layers(key: bytes, size: tuple[int, int]) -> tuple:
-    """:func:`K.static_layers` of the shapes whose parameters are the bytes ``key`` (a pure function of the key)."""
+def _layers(key: bytes, size: tuple[int, int]) -> _Layers:
+    """The :class:`_Layers` of the shapes whose parameters are the bytes ``key`` (a pure function of the key once
+    recorded: the first render that uses it records it)."""
     if not key:
         return _NO_LAYERS
     w, h = size
-    return K.static_layers(np.frombuffer(key).reshape(-1, K.NPARAM), w, h, _TABLES)
+    return _Layers(K.layer_spans(np.frombuffer(key).reshape(-1, K.NPARAM).copy(), w, h))
 
 
-_NO_LAYERS = (np.zeros((0, 3), np.int64), np.zeros((0, 5), np.int64), np.zeros(0), np.zeros(0, np.float32))
-#: The first-drawn shapes of the last frames (keys of :func:`_static_layers`): a shape seen again is replayed.
+#: The first-drawn shapes of the last frames (keys of :func:`_layers`): a shape seen again is replayed.
 _RECENT_HEADS: dict[tuple[bytes, tuple[int, int]], None] = {}
 
 
 def _split_head(shapes: np.ndarray, size: tuple[int, int]):
-    """``(head, rest)``: the first shape as :func:`_static_layers` when the last frames drew it too, else none.
+    """``(head, rest)``: the first shape as :func:`_layers` when the last frames drew it too, else none.
 
     A shape drawn first covers a row of ones, so replaying its factors is
     the same drawing bit for bit; a part that moves from frame to frame is
@@ -215,7 +229,7 @@ def _split_head(shapes: np.ndarray, size: tuple[int, int]):
         return _NO_LAYERS, shapes
     key = (shapes[0].tobytes(), size)
     if key in _RECENT_HEADS:
-        return _static_layers(*key), shapes[1:]
+        return _layers(*key), shapes[1:]
     _RECENT_HEADS[key] = None
     while len(_RECENT_HEADS) > 8:
         del _RECENT_HEADS[next(iter(_RECENT_HEADS))]
@@ -364,6 +378,7 @@ def render_pair(scene: Scene, rng) -> RenderedPair:
     field = illumination.coefficients if illumination is not None else np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     jobs = []
     futures = []
+    layers = []
     for camera in CAMERAS:
         cam = scene.calibration.cameras[camera]
         w, h = cam.image_size_px
@@ -392,10 +407,12 @@ def render_pair(scene: Scene, rng) -> RenderedPair:
         else:
             outlines, shapes, dust = _view_shapes(scene, camera)
             head, shapes = _split_head(shapes, cam.image_size_px)
-            tail = _static_layers(dust.tobytes(), cam.image_size_px)
+            tail = _layers(dust.tobytes(), cam.image_size_px)
+            layers += [head, tail]
             kernel = K.render_view
-            args = (out, head, shapes, tail, _TABLES, *noise, black, s0, read_var * NOISE_SCALE**2, gain * NOISE_SCALE**2,
-                    float(max_dn))
+            record = np.array([not head.recorded, not tail.recorded])
+            args = (out, head.arrays, shapes, tail.arrays, record, _TABLES, *noise, black, s0, read_var * NOISE_SCALE**2,
+                    gain * NOISE_SCALE**2, float(max_dn))
         jobs.append((camera, outlines, kernel, args))
         # the kernels release the GIL: a worker thread renders the even rows of both views while this one renders the
         # odd rows (each row is drawn from a row of ones, whatever rows were drawn before it)
@@ -404,6 +421,8 @@ def render_pair(scene: Scene, rng) -> RenderedPair:
         kernel(*args, 1, 2)
     for future in futures:
         future.result()
+    for layer in layers:
+        layer.recorded = True
     return RenderedPair(jobs[0][3][0], jobs[1][3][0], scene, {camera: outlines for camera, outlines, _, _ in jobs})
 
 

@@ -22,7 +22,8 @@ def _live_view(scene, camera, rng):
     vu, vv = vignetting_profiles(w, h, scene.optics.vignetting)
     _, bodies, dust = R._view_shapes(scene, camera)
     out = np.empty((h, w), dtype=sensor.dtype)
-    K.render_view(out, R._NO_LAYERS, np.concatenate([bodies, dust]), R._NO_LAYERS, R._TABLES, noise_field(w, h, camera),
+    none = R._NO_LAYERS.arrays
+    K.render_view(out, none, np.concatenate([bodies, dust]), none, np.array([False, False]), R._TABLES, noise_field(w, h, camera),
                   src_rows, col_offs, flips, vu, vv, sensor.black_level * sensor.max_dn,
                   (scene.optics.background - sensor.black_level) * sensor.max_dn,
                   (sensor.read_noise_e * sensor.gain_dn_per_e) ** 2 * NOISE_SCALE**2, sensor.gain_dn_per_e * NOISE_SCALE**2,
@@ -32,10 +33,11 @@ def _live_view(scene, camera, rng):
 
 @pytest.mark.parametrize("name", ["noisy-defocus", "clean"])
 def test_render_pair_draws_what_drawing_every_shape_draws(name):
-    # consecutive frames: the platform (drawn first, still) is replayed from the second on, the dust always
+    # consecutive frames: the platform (drawn first, still) is recorded in the second and replayed from the third on,
+    # the dust recorded in the first
     sc = load_scenario(DATA / f"{name}.toml")
     R._RECENT_HEADS.clear()
-    hits = R._static_layers.cache_info().hits
+    hits = R._layers.cache_info().hits
     for k in (10, 11, 12):
         scene, _ = sc.scene(k)
         pair = render_pair(scene, np.random.default_rng(k))
@@ -43,31 +45,43 @@ def test_render_pair_draws_what_drawing_every_shape_draws(name):
         for camera in R.CAMERAS:
             live = _live_view(scene, camera, rng)
             assert pair.image(camera).tobytes() == live.tobytes(), (name, k, camera)
-    assert R._static_layers.cache_info().hits > hits  # the replay was exercised
+    assert R._layers.cache_info().hits > hits  # the replay was exercised
 
 
 def test_replayed_layers_are_the_shapes_drawn():
-    # a row of ones times the replayed factors of each shape alone, against drawing the shape (float32 rows compared);
-    # the bodies of a scene, the same made half transparent (a deep interior that is not black) and large specks
+    # each shape alone, recorded and replayed on a row of ones, against drawing it; a speck's factors also replayed on
+    # a row that is not (random, with zeros), as the dust is drawn after the bodies (float32 rows compared)
     sc = load_scenario(DATA / "noisy-defocus.toml")
     scene, _ = sc.scene(20)
     _, bodies, _ = R._view_shapes(scene, "j")
     w, h = scene.calibration.cameras["j"].image_size_px
+    # the bodies of a scene, the same made half transparent (a deep interior that is not black) and large specks
     specks = R._dust_shapes(Dust(count=6, radius_px=(20.0, 40.0), opacity=(0.2, 0.6), sigma_px=1.0, seed=3), "j", (w, h))
     translucent = bodies.copy()
     translucent[:, K.OPA] = 0.5
     shapes = np.concatenate([bodies, translucent, specks])
-    layers = K.static_layers(shapes, w, h, R._TABLES)
+    full = K.layer_spans(shapes, w, h)
     none = np.zeros((0, K.NSTRIPE))
+    nofac = np.zeros(0)
     hint = np.zeros(6)
+    rng = np.random.default_rng(4)
     for k in range(len(shapes)):
-        one = tuple(np.ascontiguousarray(a) for a in (layers[0][k : k + 1], layers[1], layers[2], layers[3][k : k + 1]))
+        one = (shapes[k : k + 1], full[1][k : k + 1], full[2], full[3], full[4][k : k + 1])
         for r in range(max(int(shapes[k, K.ROW0]), 0), min(int(shapes[k, K.ROW1]), h - 1) + 1, 7):
+            ones = np.ones(w, np.float32)
             drawn = np.ones(w, np.float32)
             replayed = np.ones(w, np.float32)
-            K._draw_row(drawn, shapes[k : k + 1], none, r, w, R._TABLES, hint)
-            K._replay_row(replayed, one, r, w, -1)
+            K._draw_row(drawn, shapes[k : k + 1], none, r, w, R._TABLES, hint, nofac)
+            K._layer_row(replayed, ones, one, True, r, R._TABLES, hint, w, -1)
             assert drawn.tobytes() == replayed.tobytes(), (k, r)
+            assert np.all(ones == 1.0)
+            if k >= 2 * len(bodies):
+                row = rng.uniform(0.0, 1.0, w).astype(np.float32)
+                row[::5] = 0.0
+                drawn, replayed = row.copy(), row.copy()
+                K._draw_row(drawn, shapes[k : k + 1], none, r, w, R._TABLES, hint, nofac)
+                K._layer_row(replayed, ones, one, False, r, R._TABLES, hint, w, -1)
+                assert drawn.tobytes() == replayed.tobytes(), (k, r)
 
 
 @pytest.mark.parametrize("name", ["paper-sim", "noisy-defocus", "harsh", "blocking"])
