@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -216,6 +217,7 @@ def _layers(key: bytes, size: tuple[int, int]) -> _Layers:
 
 #: The first-drawn shapes of the last frames (keys of :func:`_layers`): a shape seen again is replayed.
 _RECENT_HEADS: dict[tuple[bytes, tuple[int, int]], None] = {}
+_RECENT_LOCK = threading.Lock()
 
 
 def _split_head(shapes: np.ndarray, size: tuple[int, int]):
@@ -228,11 +230,12 @@ def _split_head(shapes: np.ndarray, size: tuple[int, int]):
     if len(shapes) == 0:
         return _NO_LAYERS, shapes
     key = (shapes[0].tobytes(), size)
-    if key in _RECENT_HEADS:
-        return _layers(*key), shapes[1:]
-    _RECENT_HEADS[key] = None
-    while len(_RECENT_HEADS) > 8:
-        del _RECENT_HEADS[next(iter(_RECENT_HEADS))]
+    with _RECENT_LOCK:
+        if key in _RECENT_HEADS:
+            return _layers(*key), shapes[1:]
+        _RECENT_HEADS[key] = None
+        while len(_RECENT_HEADS) > 8:
+            del _RECENT_HEADS[next(iter(_RECENT_HEADS))]
     return _NO_LAYERS, shapes
 
 
