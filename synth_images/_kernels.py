@@ -872,6 +872,16 @@ def layer_spans(shapes, w, h):
 
 
 @numba.njit(cache=True)
+def _layer_rows(layers, h):
+    """Whether each of the ``h`` rows is a row of one of the shapes of :func:`layer_spans`, bool (h,)."""
+    meta = layers[1]
+    rows = np.zeros(h, dtype=np.bool_)
+    for k in range(meta.shape[0]):
+        rows[meta[k, 0] : meta[k, 0] + meta[k, 1]] = True
+    return rows
+
+
+@numba.njit(cache=True)
 def _layer_row(trow, ones, layers, record, r, tab, hint, lo_all, hi_all):
     """Multiply row ``r`` of ``trow`` by the factors of :func:`layer_spans`, shape after shape.
 
@@ -947,12 +957,18 @@ def render_view(out, head, shapes, tail, record, tab, zfield, src_rows, col_offs
     hint = np.zeros(6)
     none = np.zeros((0, NSTRIPE))
     nofac = np.zeros(0)
+    in_head = _layer_rows(head, h)
+    in_tail = _layer_rows(tail, h)
     for r in range(r0, h, step):
-        lo_all, hi_all = _layer_row(trow, ones, head, record[0], r, tab, hint, w, -1)
+        lo_all = w
+        hi_all = -1
+        if in_head[r]:  # (a call costs ~75 ns: skipped where it has nothing to do)
+            lo_all, hi_all = _layer_row(trow, ones, head, record[0], r, tab, hint, lo_all, hi_all)
         lo, hi = _draw_row(trow, shapes, none, r, w, tab, hint, nofac)
         lo_all = min(lo_all, lo)
         hi_all = max(hi_all, hi)
-        lo_all, hi_all = _layer_row(trow, ones, tail, record[1], r, tab, hint, lo_all, hi_all)
+        if in_tail[r]:
+            lo_all, hi_all = _layer_row(trow, ones, tail, record[1], r, tab, hint, lo_all, hi_all)
         _output_row(out[r], trow, zfield[src_rows[r]], col_offs[r], flips[r], vu, vv[r], black, s0, read_var, gain, max_dn)
         if hi_all >= lo_all:
             trow[lo_all : hi_all + 1] = 1.0
