@@ -76,7 +76,7 @@ import numba
 import numpy as np
 from scipy.special import ndtr
 
-__all__ = ["NPARAM", "NSTRIPE", "psi_tables", "render_view", "render_view_harsh", "coverage_at"]
+__all__ = ["NPARAM", "NSTRIPE", "psi_tables", "layer_spans", "render_view", "render_view_harsh", "coverage_at"]
 
 # --- layout of one shape's parameter vector (all in px of the view) --------
 P0X, P0Y = 0, 1  # image of the end-disk centre
@@ -561,16 +561,63 @@ def _output_row(orow, trow, zrow, off, flip, vu, vvr, black, s0, read_var, gain,
 
 
 @numba.njit(cache=True)
-def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
+def _inner_columns(sh, yrow, end):
+    """Columns ``(lo, hi)`` of row ``yrow`` that :func:`coverage_at` finds covered (exactly 1) before any arc.
+
+    They are the pixels whose centres lie in the end ellipse (``end`` 0) or
+    the far one (``end`` 1) shrunk about its centre to ``k E``, ``k = 1 -
+    reach / b``, with ``reach`` (plus 1e-6 px for rounding) the largest
+    band half-width ``0.71 + 4 sigma`` over the axis positions of that
+    ellipse (sigma is convex along the axis: its largest at an end).  Such a
+    pixel passes :func:`coverage_at`'s test ``g <= (1 - reach / b)^2`` of
+    that end, or, where it is not within reach of that end's arc, lies
+    between the arcs with ``|mu| <= k wh <= wh - reach`` (a body longer than
+    ``ht + |lt| + reach``): covered either way, without the arcs' hint.
+    ``(1, 0)`` (none) for a flat ellipse, a disk, or one thinner than reach.
+    """
+    length = sh[LEN]
+    b = sh[BX]
+    ht = sh[HT]
+    if end == 0:
+        s_lo, s_hi = 0.0, min(ht, length)
+    else:
+        s_lo, s_hi = max(length - ht, 0.0), length
+    reach = 0.71 + _BAND_SIGMAS * max(_sigma_at(sh, s_lo), _sigma_at(sh, s_hi)) + 1e-6
+    if not (b >= _FLAT_B and b > reach and length > ht + abs(sh[LT]) + reach):
+        return 1, 0
+    k = 1.0 - reach * sh[INVB]
+    cx = sh[P0X] + end * length * sh[TX]
+    py = yrow - (sh[P0Y] + end * length * sh[TY])
+    e1x = sh[E1X]
+    e1y = sh[E1Y]
+    ia2 = sh[INVA] * sh[INVA]
+    ib2 = sh[INVB] * sh[INVB]
+    # g(x) = (q1 / a)^2 + (q2 / b)^2 <= k^2, a quadratic in px = x - cx
+    qa = e1x * e1x * ia2 + e1y * e1y * ib2
+    qb = 2.0 * py * e1x * e1y * (ia2 - ib2)
+    qc = py * py * (e1y * e1y * ia2 + e1x * e1x * ib2) - k * k
+    disc = qb * qb - 4.0 * qa * qc
+    if disc <= 0.0:
+        return 1, 0
+    sq = math.sqrt(disc)
+    return int(math.ceil(cx + (-qb - sq) / (2.0 * qa))), int(math.floor(cx + (-qb + sq) / (2.0 * qa)))
+
+
+@numba.njit(cache=True)
+def _shape_run(trow, sh, yrow, x0, x1, tab, hint, fac, fbase):
     """Multiply ``trow[x0:x1+1]`` by the transmission of one shape (pixels of row ``yrow``).
+
+    Where ``fac`` is not empty, each pixel's factor (float64 ``1 - opacity c``)
+    is also written to ``fac[fbase + x]`` (on a row of ones, which skips none).
 
     Pixels between the end arcs (``lt + band < lam < length - lt - band``)
     see only the limbs, whose signed distance is ``|mu| - wh``: a run of such
     pixels (one call) uses the blur of its first one, and when the limb is steeper
     than 45 degrees (``|n_u| = w1``) consecutive pixels share two of the four
     ``Psi`` values of :func:`_edge_coverage` (their abscissae differ by
-    exactly ``w1``).  All other pixels go through :func:`coverage_at`.
-    Pixels already black are skipped: drawing the large occluders first
+    exactly ``w1``).  All other pixels go through :func:`coverage_at`, but for
+    those deep in an end ellipse (:func:`_inner_columns`), which it would
+    find covered.  Pixels already black are skipped: drawing the large occluders first
     (platform, gripper) saves the work behind them.
     """
     tx, ty, nx, ny, px, py, lam, mu = _axis_frame(sh, float(x0), yrow)
@@ -594,9 +641,16 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
     inv_sigma = 0.0
     reach = 0.0
     pa = pb = pc = pd = 0.0
+    in0, in1 = _inner_columns(sh, yrow, 0)
+    far0, far1 = _inner_columns(sh, yrow, 1)
+    record = fac.shape[0] > 0
     for x in range(x0, x1 + 1):
+        f = 1.0
         if trow[x] == 0.0:  # already black (a shape drawn before covers it): nothing to multiply
             valid = False
+            lam += tx
+            mu += nx
+            continue
         elif lam > lt + band and lam < length - lt - band:
             if sigma < 0.0:
                 sigma = _sigma_at(sh, lam)
@@ -607,7 +661,7 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
             if d >= reach:
                 valid = False
             elif d <= -reach:
-                trow[x] *= 1.0 - opa
+                f = 1.0 - opa
                 valid = False
             else:
                 y = -d
@@ -646,22 +700,44 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint):
                     c = 0.0
                 elif c > 1.0:
                     c = 1.0
-                trow[x] *= 1.0 - opa * c
+                f = 1.0 - opa * c
                 valid = True
                 side = sgn
         else:
             valid = False
-            trow[x] *= 1.0 - opa * coverage_at(sh, float(x), yrow, tab, hint)
+            if (x >= in0 and x <= in1) or (x >= far0 and x <= far1):
+                f = 1.0 - opa  # coverage_at's 1.0, exactly
+            else:
+                f = 1.0 - opa * coverage_at(sh, float(x), yrow, tab, hint)
+        trow[x] *= f  # (by 1.0 where the shape does not reach: the same value)
+        if record:
+            fac[fbase + x] = f
         lam += tx
         mu += nx
 
 
 @numba.njit(cache=True)
-def _draw_row(trow, shapes, stripes, r, w, tab, hint):
+def _image_spans(sh, r, w):
+    """:func:`_row_spans` of row ``r`` clipped to the image's ``w`` columns (``ihi < ilo``: none; ``dhi < dlo``: no deep interior)."""
+    ilo, ihi, dlo, dhi = _row_spans(sh, float(r), w)
+    if ilo < 0:
+        ilo = 0
+    if ihi > w - 1:
+        ihi = w - 1
+    if dlo < ilo:
+        dlo = ilo
+    if dhi > ihi:
+        dhi = ihi
+    return ilo, ihi, dlo, dhi
+
+
+@numba.njit(cache=True)
+def _draw_row(trow, shapes, stripes, r, w, tab, hint, nofac):
     """Draw every shape (and its stripe, where ``stripes`` has one) into row ``r`` of ``trow``, in order.
 
     Returns the range ``(lo, hi)`` of columns touched (``hi < lo``: none).
-    ``stripes`` has a row per shape or none at all (shape (0, NSTRIPE)).
+    ``stripes`` has a row per shape or none at all (shape (0, NSTRIPE));
+    ``nofac`` is an empty float64 array (:func:`_shape_run` records nothing).
     """
     lo_all = w
     hi_all = -1
@@ -669,29 +745,21 @@ def _draw_row(trow, shapes, stripes, r, w, tab, hint):
     for k in range(shapes.shape[0]):
         sh = shapes[k]
         if r >= sh[ROW0] and r <= sh[ROW1]:
-            ilo, ihi, dlo, dhi = _row_spans(sh, float(r), w)
-            if ilo < 0:
-                ilo = 0
-            if ihi > w - 1:
-                ihi = w - 1
+            ilo, ihi, dlo, dhi = _image_spans(sh, r, w)
             if ihi >= ilo:
-                if dlo < ilo:
-                    dlo = ilo
-                if dhi > ihi:
-                    dhi = ihi
                 if ilo < lo_all:
                     lo_all = ilo
                 if ihi > hi_all:
                     hi_all = ihi
                 if dhi >= dlo:
-                    _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint)
+                    _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint, nofac, 0)
                     deep = trow[dlo : dhi + 1]  # a slice: the loop vectorises
                     keep = np.float32(1.0 - sh[OPA])
                     for x in range(deep.shape[0]):
                         deep[x] *= keep
-                    _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint)
+                    _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint, nofac, 0)
                 else:
-                    _shape_run(trow, sh, float(r), ilo, ihi, tab, hint)
+                    _shape_run(trow, sh, float(r), ilo, ihi, tab, hint, nofac, 0)
         if with_stripes and stripes[k, S_PEAK] > 0.0:
             slo, shi = _stripe_run(trow, stripes[k], float(r), w)
             if shi >= slo:
@@ -752,14 +820,123 @@ def _stripe_run(trow, st, yrow, width):
     return ilo, ihi
 
 
+@numba.njit(cache=True)
+def layer_spans(shapes, w, h):
+    """Room for what drawing each of ``shapes`` does to a row, to be recorded and replayed by :func:`_layer_row`.
+
+    A shape multiplies the pixels of its band by ``1 - opacity c`` (float64,
+    ``c`` its coverage) and those of its deep interior by ``1 - opacity``
+    (float32).  Recorded on a row of ones, the band's factors replay bit for
+    bit the same drawing wherever the shape's coverage does not depend on
+    what was drawn before it: a shape drawn first, or a disk (whose coverage
+    uses no hint from the previous pixel).
+
+    Parameters
+    ----------
+    shapes : ndarray (L, NPARAM)
+    w, h : int
+        Image size (px).
+
+    Returns
+    -------
+    tuple
+        ``shapes``; ``meta`` int64 (L, 3): first row, number of rows and
+        index of the first row in ``spans``; ``spans`` int64 (R, 5): ``ilo,
+        ihi, dlo, dhi`` (:func:`_image_spans`) and the offset of the row's
+        factors in ``factors`` (float64, unset until recorded: the band's
+        columns left to right, the deep interior left out); ``keep`` float32
+        (L,): ``1 - opacity``.
+    """
+    n = shapes.shape[0]
+    meta = np.zeros((n, 3), dtype=np.int64)
+    keep = np.empty(n, dtype=np.float32)
+    nrows = 0
+    for k in range(n):
+        r0 = max(int(math.ceil(shapes[k, ROW0])), 0)
+        r1 = min(int(math.floor(shapes[k, ROW1])), h - 1)
+        meta[k, 0] = r0
+        meta[k, 1] = max(r1 - r0 + 1, 0)
+        meta[k, 2] = nrows
+        nrows += meta[k, 1]
+        keep[k] = np.float32(1.0 - shapes[k, OPA])
+    spans = np.zeros((nrows, 5), dtype=np.int64)
+    nfac = 0
+    for k in range(n):
+        for i in range(meta[k, 1]):
+            ilo, ihi, dlo, dhi = _image_spans(shapes[k], meta[k, 0] + i, w)
+            row = spans[meta[k, 2] + i]
+            row[0], row[1], row[2], row[3], row[4] = ilo, ihi, dlo, dhi, nfac
+            if ihi >= ilo:
+                nfac += ihi - ilo + 1 - (dhi - dlo + 1 if dhi >= dlo else 0)
+    return shapes, meta, spans, np.empty(nfac), keep
+
+
+@numba.njit(cache=True)
+def _layer_rows(layers, h):
+    """Whether each of the ``h`` rows is a row of one of the shapes of :func:`layer_spans`, bool (h,)."""
+    meta = layers[1]
+    rows = np.zeros(h, dtype=np.bool_)
+    for k in range(meta.shape[0]):
+        rows[meta[k, 0] : meta[k, 0] + meta[k, 1]] = True
+    return rows
+
+
+@numba.njit(cache=True)
+def _layer_row(trow, ones, layers, record, r, tab, hint, lo_all, hi_all):
+    """Multiply row ``r`` of ``trow`` by the factors of :func:`layer_spans`, shape after shape.
+
+    With ``record``, each shape's factors are first recorded by drawing it
+    on ``ones`` (a row of ones, left so).  Widens ``(lo_all, hi_all)`` to the
+    columns touched and returns it.
+    """
+    shapes, meta, spans, factors, keep = layers
+    for k in range(meta.shape[0]):
+        i = r - meta[k, 0]
+        if i < 0 or i >= meta[k, 1]:
+            continue
+        ilo, ihi, dlo, dhi, off = spans[meta[k, 2] + i]
+        if ihi < ilo:
+            continue
+        if ilo < lo_all:
+            lo_all = ilo
+        if ihi > hi_all:
+            hi_all = ihi
+        if dhi < dlo:
+            dlo = ihi + 1
+            dhi = ihi
+        right = off + dlo - ilo - dhi - 1  # factors[right + x] is column x of the run right of the deep interior
+        if record:
+            _shape_run(ones, shapes[k], float(r), ilo, dlo - 1, tab, hint, factors, off - ilo)
+            _shape_run(ones, shapes[k], float(r), dhi + 1, ihi, tab, hint, factors, right)
+            ones[ilo : ihi + 1] = 1.0
+        for x in range(ilo, dlo):
+            trow[x] *= factors[off + x - ilo]
+        kk = keep[k]
+        for x in range(dlo, dhi + 1):
+            trow[x] *= kk
+        for x in range(dhi + 1, ihi + 1):
+            trow[x] *= factors[right + x]
+    return lo_all, hi_all
+
+
 @numba.njit(cache=True, nogil=True)
-def render_view(out, shapes, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn):
-    """Render one view into ``out`` (H, W) uint8/uint16.
+def render_view(out, head, shapes, tail, record, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain,
+                max_dn, r0, step):
+    """Render rows ``r0, r0 + step, ...`` of one view into ``out`` (H, W) uint8/uint16.
 
     Parameters
     ----------
     out : ndarray (H, W)
+    head : tuple
+        :func:`layer_spans` of the first shape drawn (or of none), replayed
+        before ``shapes``.
     shapes : ndarray (K, NPARAM)
+        The shapes drawn, in order.
+    tail : tuple
+        :func:`layer_spans` of disks drawn after ``shapes`` (the dust).
+    record : ndarray bool (2,)
+        Whether the factors of ``head`` and of ``tail`` are to be recorded
+        (in this call's rows) before they are replayed.
     tab : ndarray (3, n), :func:`psi_tables`
     zfield : ndarray (Hz, Wz) int8
         Standard normal samples in units of the noise scale, read row
@@ -771,13 +948,27 @@ def render_view(out, shapes, tab, zfield, src_rows, col_offs, flips, vu, vv, bla
         Black level, background signal above black at the centre (DN), read
         noise variance and DN per electron, both times the squared noise
         scale, and the largest code.
+    r0, step : int
+        The rows rendered (the others of ``out`` are left as they are).
     """
     h, w = out.shape
     trow = np.ones(w, dtype=np.float32)
+    ones = np.ones(w, dtype=np.float32)
     hint = np.zeros(6)
     none = np.zeros((0, NSTRIPE))
-    for r in range(h):
-        lo_all, hi_all = _draw_row(trow, shapes, none, r, w, tab, hint)
+    nofac = np.zeros(0)
+    in_head = _layer_rows(head, h)
+    in_tail = _layer_rows(tail, h)
+    for r in range(r0, h, step):
+        lo_all = w
+        hi_all = -1
+        if in_head[r]:  # (a call costs ~75 ns: skipped where it has nothing to do)
+            lo_all, hi_all = _layer_row(trow, ones, head, record[0], r, tab, hint, lo_all, hi_all)
+        lo, hi = _draw_row(trow, shapes, none, r, w, tab, hint, nofac)
+        lo_all = min(lo_all, lo)
+        hi_all = max(hi_all, hi)
+        if in_tail[r]:
+            lo_all, hi_all = _layer_row(trow, ones, tail, record[1], r, tab, hint, lo_all, hi_all)
         _output_row(out[r], trow, zfield[src_rows[r]], col_offs[r], flips[r], vu, vv[r], black, s0, read_var, gain, max_dn)
         if hi_all >= lo_all:
             trow[lo_all : hi_all + 1] = 1.0
@@ -785,7 +976,7 @@ def render_view(out, shapes, tab, zfield, src_rows, col_offs, flips, vu, vv, bla
 
 @numba.njit(cache=True, nogil=True)
 def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain,
-                      max_dn):
+                      max_dn, r0, step):
     """Render one view with an uneven light, specular stripes and an exposure of several instants.
 
     Parameters
@@ -801,7 +992,7 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
     field : ndarray (6,)
         ``[1, g_X, g_Y, c_XX, c_XY, c_YY]`` of the light's field
         (:class:`synth_images.Illumination`).
-    tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn
+    tab, zfield, src_rows, col_offs, flips, vu, vv, black, s0, read_var, gain, max_dn, r0, step
         As :func:`render_view` (``s0`` times this frame's lamp brightness).
 
     Each row's relative radiance (1 for the bare back light) is composited
@@ -817,16 +1008,17 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
     rad = np.empty(w, dtype=np.float32)
     hint = np.zeros(6)
     none = np.zeros((0, NSTRIPE))
+    nofac = np.zeros(0)
     inv_n = 1.0 / nsub
     uc = 0.5 * (w - 1)
     vc = 0.5 * (h - 1)
     inv_u = 1.0 / uc if uc > 0 else 0.0
     inv_v = 1.0 / vc if vc > 0 else 0.0
-    for r in range(h):
+    for r in range(r0, h, step):
         lo_row = w
         hi_row = -1
         for n in range(nsub):
-            lo, hi = _draw_row(trow, shapes[n], stripes[n], r, w, tab, hint)
+            lo, hi = _draw_row(trow, shapes[n], stripes[n], r, w, tab, hint, nofac)
             for x in range(lo, hi + 1):
                 acc[x] += trow[x] - 1.0
                 trow[x] = 1.0
@@ -834,7 +1026,7 @@ def render_view_harsh(out, shapes, stripes, dust, field, tab, zfield, src_rows, 
                 lo_row = lo
             if hi > hi_row:
                 hi_row = hi
-        lo_dust, hi_dust = _draw_row(trow, dust, none, r, w, tab, hint)
+        lo_dust, hi_dust = _draw_row(trow, dust, none, r, w, tab, hint, nofac)
         y = (r - vc) * inv_v
         a0 = field[0] + field[2] * y + field[5] * y * y
         a1 = field[1] + field[4] * y
