@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from synth_images import Dust, load_scenario, render_pair
 from synth_images import _kernels as K
 from synth_images import _render as R
-from synth_images import Dust, load_scenario, render_pair
 from synth_images._noise import NOISE_SCALE, draw_noise_offsets, noise_field, vignetting_profiles
 
 DATA = Path(__file__).resolve().parents[2] / "data" / "scenarios"
