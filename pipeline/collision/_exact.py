@@ -88,8 +88,8 @@ _T_GRID = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)))  # 15 degree steps of
 # that come close: a table, so that the rescan calls no trigonometric function either
 _T_FINE = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)[:-1, None] + np.linspace(0.0, 7.5, 17)))
 _GRID_MAX = _T_GRID.shape[0]
-#: Length of the work space signed_distance needs: quartic breaks, roots, samples and slopes.
-SCRATCH_LEN = 24 + 48 + 2 * _GRID_MAX
+#: Length of the work space signed_distance needs: quartic breaks, roots, samples, slopes and gaps.
+SCRATCH_LEN = 24 + 48 + 3 * _GRID_MAX
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -358,7 +358,7 @@ def _rimrim_scan(lo, hi, flo, fhi, dlo, dhi, back, sig, k0, a1, b1, a2, b2, s0, 
 
 
 @njit(cache=True, error_model="numpy")
-def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, lip, f, df, out, m):
+def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, cut, lip, f, df, g, out, m):
     """Append the rim-to-rim critical points of one half (as ``t``) to ``out``.
 
     The derivative h is sampled on a 15-degree grid of x (``_T_GRID``) and
@@ -372,31 +372,50 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, l
     (farther apart, the rims vary smoothly over an interval) is scanned
     again in 16 parts.  A grid point where |h| dips below its neighbours is
     polished and kept too: an extra candidate costs time, never accuracy.
-    ``f`` and ``df`` are work space of length >= ``_GRID_MAX``.
+    An interval where the gap stays at or above ``cut`` is not scanned (in
+    contact a rim-rim minimum has o = |p - q|, so it cannot beat a candidate
+    ``cut``; ``math.inf`` scans all; a finite ``cut`` needs ``limit >= 0``).
+    The gap is the distance of the rim point from B's rim circle (nearest or
+    farthest point), 1-Lipschitz in the point, which moves ``ra`` per radian:
+    between ends with gaps g0, g1 it stays >= (g0 + g1) / 2 - ra * half a step.
+    ``f``, ``df`` and ``g`` are work space of length >= ``_GRID_MAX``.
     """
     grid = _T_GRID
     n = grid.shape[0]
+    half_step = 0.5 * math.radians(210.0 / (n - 1))
+    # the gap at each grid point; a half whose every interval stays >= cut has no candidate to give
+    scan = limit < 0.0
+    if not scan:
+        for k in range(n):
+            g[k] = _rimrim_gap(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            scan = scan or (k > 0 and 0.5 * (g[k - 1] + g[k]) - ra * half_step < cut)
+    if not scan:
+        return m
     fmax = 0.0
     for k in range(n):
         f[k], df[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
         fmax = max(fmax, abs(f[k]))
-    half_step = 0.5 * math.radians(210.0 / (n - 1))
     # rims apart by more than ra times half a step vary smoothly over one interval
     limit = min(limit, ra * half_step)
     cap = out.shape[0] - 1
-    g1 = _rimrim_gap(grid[0], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb) if limit >= 0.0 else 0.0
+    skip = False
     for k in range(n - 1):
         if m >= cap:
             break
         f0 = f[k]
         f1 = f[k + 1]
-        # the gap at both ends of the interval, each grid point's computed once
-        g0 = g1
-        if limit >= 0.0:
-            g1 = _rimrim_gap(grid[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+        g0 = g[k]
+        g1 = g[k + 1]
+        skipped = skip
+        skip = limit >= 0.0 and 0.5 * (g0 + g1) - ra * half_step >= cut
         if f0 == 0.0:
             out[m] = grid[k]
             m += 1
+            continue
+        if skip:
+            # a dip at grid[k] polishes into (grid[k - 1], grid[k + 1]): kept unless both sides are skipped
+            if not skipped:
+                m = _rimrim_dip(k, f, fmax, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m)
             continue
         if limit >= 0.0 and min(g0, g1) - lip * half_step < limit:
             tl, fl, dl = grid[k], f0, df[k]
@@ -414,19 +433,29 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, l
             continue
         m0 = m
         m = _rimrim_scan(grid[k], grid[k + 1], f0, f1, df[k], df[k + 1], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m)
-        if m == m0 and 0 < k and abs(f0) < _DIP_REL * fmax and abs(f0) < abs(f[k - 1]) and abs(f0) < abs(f1) and f[k - 1] * f0 > 0.0:
-            x = grid[k]
-            for _ in range(6):
-                fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
-                dfdt = dfx * 2.0 / (1.0 + x * x)
-                if dfdt == 0.0:
-                    break
-                xn = x - fx / dfdt
-                if not (grid[k - 1] < xn < grid[k + 1]):
-                    break
-                x = xn
-            out[m] = x
-            m += 1
+        if m == m0:
+            m = _rimrim_dip(k, f, fmax, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m)
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _rimrim_dip(k, f, fmax, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m):
+    """Append grid point ``k`` polished when |h| dips there below its neighbours without a sign change (``f``: h on the grid)."""
+    grid = _T_GRID
+    f0 = f[k]
+    if 0 < k and abs(f0) < _DIP_REL * fmax and abs(f0) < abs(f[k - 1]) and abs(f0) < abs(f[k + 1]) and f[k - 1] * f0 > 0.0:
+        x = grid[k]
+        for _ in range(6):
+            fx, dfx = _rimrim(x, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            dfdt = dfx * 2.0 / (1.0 + x * x)
+            if dfdt == 0.0:
+                break
+            xn = x - fx / dfdt
+            if not (grid[k - 1] < xn < grid[k + 1]):
+                break
+            x = xn
+        out[m] = x
+        m += 1
     return m
 
 
@@ -900,6 +929,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     roots = scratch[24:72]
     samples = scratch[72 : 72 + _GRID_MAX]
     slopes = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
+    gaps = scratch[72 + 2 * _GRID_MAX : 72 + 3 * _GRID_MAX]
     cos_t = abs(dot(da, db))
     overlap = overlap or _overlap_shown(p, q, ca, da, ra, cb, db, rb)
     if contact_only and overlap:
@@ -935,7 +965,9 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
             # apart (best < 0), the nearest branch completes the candidates
             break
         for back in (False, True):
-            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, best, lip, samples, slopes, roots, 0)
+            # in contact (a common point shown) no o is negative: intervals whose gap stays >= best are skipped
+            cut = best if overlap else math.inf
+            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, best, cut, lip, samples, slopes, gaps, roots, 0)
             for k in range(m):
                 c, sn = _cs(roots[k], back)
                 p = axpy(ra * c, e1a, axpy(ra * sn, e2a, ca))
