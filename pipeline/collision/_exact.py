@@ -74,6 +74,7 @@ _PARALLEL_EPS = 1e-9  # |d_a x d_b| below this the axes count as parallel (their
 _FEATURE_EPS = 1e-6  # |P w| or w.d below this: take the support as a face or a generator line
 _GAP_REL = 1e-11  # duality gap, relative to the scene size, that certifies a distance
 _ROOT_TOL = 1e-10  # rad; Newton step that ends a root polish (o errs by its square)
+_DECREMENT_REL = 1e-16  # a descent stops where Newton's model gains less than this fraction of |o|
 _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may hide two roots
 
 
@@ -703,7 +704,10 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
     The edge is the half great circle perpendicular to ``axis`` on which
     ``sign * w . other >= 0``.  Nine samples; from the lowest negative one,
     Newton steps along the circle (strictly convex where o < 0), each step
-    kept only if it lowers ``o`` and stays on the edge.
+    kept only if it lowers ``o`` and stays on the edge, until a step is
+    below ``_ROOT_TOL`` or is taken in full where the quadratic model's gain
+    (Newton's decrement) is below ``_DECREMENT_REL`` of |o|: there the step
+    leaves an error of about its square, and a further one would not change ``o``.
     """
     kb = -1
     ob = 0.0
@@ -726,6 +730,9 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
         if not d2 > 0.0:
             break
         xi = -d1 / d2
+        # the model gains next to nothing: this step, taken in full, is the last
+        last = 0.5 * d1 * d1 / d2 <= _DECREMENT_REL * abs(o)
+        full = xi
         on = math.inf
         wn = w
         for _ in range(20):
@@ -738,7 +745,7 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
         if not on <= o:
             break
         w, o = wn, on
-        if abs(xi) < _ROOT_TOL:
+        if abs(xi) < _ROOT_TOL or (last and xi == full):
             break
     if o < best:
         best, bw = o, w
@@ -748,6 +755,9 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
 @njit(cache=True, error_model="numpy")
 def _sphere_newton(w, o, delta, da, ra, db, rb, stay):
     """Riemannian Newton descent of ``o`` on the unit sphere from ``w`` (``o(w) < 0``).
+
+    It stops as :func:`_edge_descent` does: after a step below ``_ROOT_TOL``,
+    or after the full step taken where the model gains below ``_DECREMENT_REL`` of |o|.
 
     ``stay``: stop at the first step that leaves the lune (that step's ``w``
     is returned), where the minimum is likely on the lune's boundary.
@@ -768,6 +778,7 @@ def _sphere_newton(w, o, delta, da, ra, db, rb, stay):
             break
         x1 = -(h22 * g1 - h12 * g2) / det
         x2 = -(h11 * g2 - h12 * g1) / det
+        last = -0.5 * (g1 * x1 + g2 * x2) <= _DECREMENT_REL * abs(o)
         lam = 1.0
         for _ in range(30):
             wn = axpy(lam * x1, t1, axpy(lam * x2, t2, w))
@@ -779,7 +790,7 @@ def _sphere_newton(w, o, delta, da, ra, db, rb, stay):
         if on > o:
             break
         w, o = wn, on
-        if lam * math.sqrt(x1 * x1 + x2 * x2) < _ROOT_TOL or (stay and not _in_lune(w, da, db)):
+        if lam * math.sqrt(x1 * x1 + x2 * x2) < _ROOT_TOL or (last and lam == 1.0) or (stay and not _in_lune(w, da, db)):
             break
     return w, o
 
