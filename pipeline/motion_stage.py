@@ -59,6 +59,7 @@ __all__ = [
     "SimulatedClock",
     "SyntheticStage",
     "first_order_lag",
+    "axis_and_jacobian",
     "axis_from_tilt",
     "axis_jacobian",
     "tilt_from_axis",
@@ -101,18 +102,19 @@ def first_order_lag(dt_s: float, lag_s: float) -> tuple[float, float, float, flo
 
 def axis_from_tilt(tilt_rad) -> np.ndarray:
     """b's unit axis for tilts (theta_x, theta_y) (rad): ``R_y(theta_y) R_x(theta_x) z``."""
-    tx, ty = check_vector(tilt_rad, "tilt_rad", 2)
-    return np.array([math.cos(tx) * math.sin(ty), -math.sin(tx), math.cos(tx) * math.cos(ty)])
+    return axis_and_jacobian(tilt_rad)[0]
 
 
 def axis_jacobian(tilt_rad) -> np.ndarray:
     """``d axis / d (theta_x, theta_y)`` (3x2) of :func:`axis_from_tilt`; its columns are orthogonal, of norms 1 and cos theta_x."""
-    tx, ty = check_vector(tilt_rad, "tilt_rad", 2)
-    return np.array([
-        [-math.sin(tx) * math.sin(ty), math.cos(tx) * math.cos(ty)],
-        [-math.cos(tx), 0.0],
-        [-math.sin(tx) * math.cos(ty), -math.cos(tx) * math.sin(ty)],
-    ])
+    return axis_and_jacobian(tilt_rad)[1]
+
+
+def axis_and_jacobian(tilt_rad) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`axis_from_tilt` (3,) and :func:`axis_jacobian` (3x2) of the same tilts (rad), from one set of sines and cosines."""
+    tx, ty = check_vector(tilt_rad, "tilt_rad", 2).tolist()
+    cx, sx, cy, sy = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
+    return np.array([cx * sy, -sx, cx * cy]), np.array([[-sx * sy, cx * cy], [-cx, 0.0], [-sx * cy, -cx * sy]])
 
 
 def tilt_from_axis(axis) -> np.ndarray:

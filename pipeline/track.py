@@ -99,11 +99,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
+from numpy.linalg import _umath_linalg
 from scipy.stats import chi2
 
 from microservo._validation import check_array, check_positive
 from pipeline.messages import ObjectPose, PosesMessage
-from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis
+from pipeline.motion_stage import axis_and_jacobian, axis_jacobian, first_order_lag, tilt_from_axis
 
 __all__ = ["DRIVEN", "TrackConfig", "TrackParams", "TrackEstimate", "Tracker", "TrackStage", "smooth", "driven_model", "fixed_model",
            "imm_models"]
@@ -296,15 +297,26 @@ class _Layout:
         h.flags.writeable = False
         return h
 
+    @functools.cached_property
+    def _whole(self) -> bool:
+        """The measured entries are the whole state, in order (the fixed model's (p, d))."""
+        return np.array_equal(self._measured, np.arange(self.dim))
+
+    @functools.cached_property
+    def _tilt_columns(self) -> slice:
+        """The tilts' columns of the Jacobian (``d``, consecutive)."""
+        return slice(int(self.d[0]), int(self.d[-1]) + 1)
+
     def measure(self, x: np.ndarray, stage_um: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The predicted measurement (end centre, axis) of state ``x`` and its Jacobian H (6 x dim)."""
         if self.jitter is not None:
             return np.concatenate([x[self.p] + x[self.jitter] + stage_um, x[self.d]]), self._h
         if self.tilt:
+            axis, jacobian = axis_and_jacobian(x[self.d])
             h = self._h.copy()
-            h[3:, self.d] = axis_jacobian(x[self.d])
-            return np.concatenate([x[self.p], axis_from_tilt(x[self.d])]), h
-        return x[self._measured], self._h
+            h[3:, self._tilt_columns] = jacobian
+            return np.concatenate([x[self.p], axis]), h
+        return x.copy() if self._whole else x[self._measured], self._h
 
     @functools.cached_property
     def _measured_cov(self) -> tuple[np.ndarray, np.ndarray]:
@@ -313,7 +325,7 @@ class _Layout:
     def project(self, h: np.ndarray, p: np.ndarray) -> np.ndarray:
         """``h p h^T`` (6 x 6) of a Jacobian from :meth:`measure` and a state covariance, over the measured entries only
         (the IMM's ``h`` selects them: the block itself)."""
-        block = p[self._measured_cov]
+        block = p.copy() if self._whole else p[self._measured_cov]
         if not self.tilt and self.jitter is None:
             return block
         hm = h[:, self._measured]
@@ -328,9 +340,10 @@ class _Layout:
         center = measured[:3]
         velocity = stage[1].copy() if self.jitter is not None else x[self.v] if len(self.v) else np.zeros(3)
         if self.tilt:
-            axis, rate = measured[3:], t[3:, self.d] @ x[self.dv]
+            axis, rate = measured[3:], t[3:, self.d] @ x[self.dv]  # (an F-ordered copy: matmul's numbers depend on the order)
         else:
-            axis, rate = x[self.d] / np.linalg.norm(x[self.d]), x[self.dv] if len(self.dv) else np.zeros(3)
+            d = x[self.d]
+            axis, rate = d / math.sqrt(d.dot(d)), x[self.dv] if len(self.dv) else np.zeros(3)  # np.linalg.norm's dot
         return center, velocity, axis, rate, self.project(t, p)
 
 
@@ -344,12 +357,33 @@ _FIXED_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(3, 6), np.arang
 _IMM_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(9, 12), np.arange(12, 15), 18)
 
 
-class _KalmanFilter(KalmanFilter):
-    """filterpy's filter with the measurement's log-likelihood from its own ``S^-1`` (the IMM reads it at every update).
+def _inverse(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv`` of a float matrix: numpy's own LAPACK call (the same numbers, to the bit) without the
+    error-state wrapper around it, which costs three times the 6x6 inverse itself; a singular matrix (a non-finite
+    result) goes to ``np.linalg.inv``, which raises its ``LinAlgError``."""
+    out = _umath_linalg.inv(a, signature="d->d")
+    total = out.sum()
+    return out if total - total == 0.0 else np.linalg.inv(a)
 
-    filterpy computes it through scipy's ``multivariate_normal``, which
-    decomposes ``S`` again and costs half of an IMM step.
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(a, b)`` of a float matrix and vector, as :func:`_inverse` is ``np.linalg.inv``."""
+    out = _umath_linalg.solve1(a, b, signature="dd->d")
+    total = out.sum()
+    return out if total - total == 0.0 else np.linalg.solve(a, b)
+
+
+class _KalmanFilter(KalmanFilter):
+    """filterpy's filter with the measurement's log-likelihood from its own ``S^-1`` (the IMM reads it at every update),
+    and :func:`_inverse` as its inverse (filterpy's ``inv`` hook; its default, ``np.linalg.inv``, gives the same numbers).
+
+    filterpy computes the log-likelihood through scipy's ``multivariate_normal``,
+    which decomposes ``S`` again and costs half of an IMM step.
     """
+
+    def __init__(self, **dims):
+        super().__init__(**dims)
+        self.inv = _inverse
 
     @property
     def log_likelihood(self) -> float:
@@ -586,7 +620,7 @@ class Tracker:
         for kf in self._filters():
             hx, h = self.layout.measure(kf.x, self._stage[0])
             y = z - hx
-            best = min(best, float(y @ np.linalg.solve(self.layout.project(h, kf.P) + r, y)))
+            best = min(best, float(y @ _solve(self.layout.project(h, kf.P) + r, y)))
         return best, (hx, h)
 
     def _update(self, z: np.ndarray, r: np.ndarray, linearised: tuple[np.ndarray, np.ndarray]) -> None:
@@ -662,16 +696,24 @@ class Tracker:
         TrackEstimate or None
             None until the first measurement the filter can start from arrives.
         """
-        has = end_center_um is not None
-        if has:
+        z = r = None
+        if end_center_um is not None:
             z = np.concatenate([np.asarray(end_center_um, float), np.asarray(axis, float)])
             r = np.array(check_array(cov, "cov", (6, 6)))
-            has = bool(np.isfinite(z).all()) and bool(np.isfinite(r).all())
-            if has:
-                d = z[3:] / np.linalg.norm(z[3:])
-                r[3:, 3:] += self.config.axis_floor * np.outer(d, d)
+            if not (np.isfinite(z).all() and np.isfinite(r).all()):
+                z = r = None
+        return self._advance(z, r, None if u is None else np.asarray(u, float))
+
+    def _advance(self, z: np.ndarray | None, r: np.ndarray | None, u: np.ndarray | None) -> TrackEstimate | None:
+        """:meth:`step` on a measurement known to be finite: z (6,) and its covariance R (6 x 6, a new array: the axis
+        floor is added to it), or both None; ``u`` a float array or None."""
+        has = z is not None
+        if has:
+            d = z[3:]
+            d = d / math.sqrt(d.dot(d))  # np.linalg.norm's dot
+            r[3:, 3:] += self.config.axis_floor * (d[:, None] * d)  # np.outer's product
         if self.layout.jitter is not None and u is not None:
-            position = np.asarray(u, float)
+            position = u
             self._stage = (position, (position - self._stage[0]) / self.config.dt_s if self.history else np.zeros(3))
             u = None
         if self._filter is None:
@@ -679,7 +721,7 @@ class Tracker:
                 return None
             self._coast = 0
             return self._record("ok", float("nan"), np.zeros(self._dim), (z, r), start=True)
-        bu = self._predict(None if u is None else np.asarray(u, float))
+        bu = self._predict(u)
         status, nis = "predicted", float("nan")
         if has:
             nis, linearised = self._nis(z, r)
@@ -762,7 +804,7 @@ def _nis_of(layout: _Layout, estimate: tuple[np.ndarray, np.ndarray], z: np.ndar
     """The squared Mahalanobis distance of the measurement (z, R) from an estimate (x, P)."""
     hx, h = layout.measure(estimate[0])
     y = z - hx
-    return float(y @ np.linalg.solve(layout.project(h, estimate[1]) + r, y))
+    return float(y @ _solve(layout.project(h, estimate[1]) + r, y))
 
 
 def _fuse(forward: tuple[np.ndarray, np.ndarray], backward: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
@@ -862,7 +904,7 @@ class TrackStage:
             if stage is None or stage.status == "recorded":
                 return None
             c = stage.commanded
-            return np.concatenate([c.velocity_um_s, c.tilt_rate_rad_s or (0.0, 0.0)])
+            return np.array(c.velocity_um_s + (c.tilt_rate_rad_s or (0.0, 0.0)))  # a message's tuples of floats
         if self.config.driven == "stage_position":
             stage = step.messages.get("/stage")
             return None if stage is None or stage.status != "recorded" else np.asarray(stage.actual.position_um, float)
@@ -877,12 +919,16 @@ class TrackStage:
         inputs = {"a": None, "b": self._input_b(step)}
         for name, tracker in self.trackers.items():
             meas = raw.objects[name]
-            measured = meas.end_center_um is not None and meas.cov is not None
-            given = (meas.end_center_um, meas.axis, np.reshape(meas.cov, (6, 6))) if measured else ()
-            est = tracker.step(*given, u=inputs[name])
-            axis_index = None
+            # a message holds finite floats only (checked when it was built): the filters take them without a check
+            if meas.end_center_um is not None and meas.cov is not None:
+                given = (np.array(meas.end_center_um + meas.axis), np.array(meas.cov).reshape(6, 6))
+            else:
+                given = (None, None)
+            axis_est = axis_index = None
             if name == "b" and self._axis_b is not None:
-                axis_est = self._axis_b.step(*given)
+                axis_est = self._axis_b._advance(*(None if g is None else g.copy() for g in given), None)  # its own R
+            est = tracker._advance(*given, inputs[name])
+            if name == "b" and self._axis_b is not None:
                 axis_index = len(self._axis_b.history) - 1 if axis_est is not None else None
                 est = _with_axis(est, axis_est)
             entries[name] = (len(tracker.history) - 1 if est is not None else None, meas.diameter_um, axis_index)
