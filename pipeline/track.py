@@ -599,23 +599,27 @@ class Tracker:
     def _filters(self) -> list[KalmanFilter]:
         return self._filter.filters if self.imm else [self._filter]
 
-    def _predict(self, u: np.ndarray | None) -> np.ndarray:
-        """Predict one step; returns the input's effect ``B u`` (zeros without one)."""
+    def _predict(self, u: np.ndarray | None) -> None:
+        """Predict one step (with the driven filter's input ``u``; none: zeros)."""
         if not self.imm:
             if self.layout.jitter is not None:
                 j = self.layout.jitter
                 self._filter.Q[j, j] = self.jitter_var_um2
                 self._filter.predict()
-                return np.zeros(self._dim)
-            u = np.zeros(self._b.shape[1]) if u is None else u
-            self._filter.predict(u=u)
-            return self._b @ u
+                return
+            self._filter.predict(u=np.zeros(self._b.shape[1]) if u is None else u)
+            return
         self._filter.predict()
-        return np.zeros(self._dim)
+
+    def _input_effect(self, u: np.ndarray | None) -> np.ndarray:
+        """``B u`` of the input a prediction was made with (zeros without one, and for the filters without an input)."""
+        if u is None or self.imm or self.layout.jitter is not None:
+            return np.zeros(self._dim)
+        return self._b @ u
 
     def _nis(self, z: np.ndarray, r: np.ndarray) -> tuple[float, tuple[np.ndarray, np.ndarray]]:
         """The measurement's squared Mahalanobis distance from the prediction (the smallest over the IMM's models),
-        and the last filter's predicted measurement and Jacobian (the driven filter's linearisation, for :meth:`_update`)."""
+        and the last filter's predicted measurement and Jacobian (for :meth:`_update`)."""
         best = math.inf
         for kf in self._filters():
             hx, h = self.layout.measure(kf.x, self._stage[0])
@@ -623,9 +627,30 @@ class Tracker:
             best = min(best, float(y @ _solve(self.layout.project(h, kf.P) + r, y)))
         return best, (hx, h)
 
+    def _gated_update(self, z: np.ndarray, r: np.ndarray) -> float:
+        """Update with the measurement if it passes the gate; its squared Mahalanobis distance from the prediction.
+
+        The IMM's distance is its nearest model's (:meth:`_nis`).  A single
+        filter's is filterpy's own, :math:`y^T S^{-1} y` of the update it
+        computes anyway (the same :math:`S = H P H^T + R`): its update runs
+        first and is undone when the gate rejects the measurement (the
+        prediction that filterpy keeps, ``x_prior`` and ``P_prior``).
+        """
+        if self.imm:
+            nis, linearised = self._nis(z, r)
+            if nis <= self.config.gate:
+                self._update(z, r, linearised)
+            return nis
+        kf = self._filter
+        self._update(z, r, self.layout.measure(kf.x, self._stage[0]))
+        nis = float(kf.y @ kf.SI @ kf.y)
+        if not nis <= self.config.gate:
+            kf.x, kf.P = kf.x_prior.copy(), kf.P_prior.copy()
+        return nis
+
     def _update(self, z: np.ndarray, r: np.ndarray, linearised: tuple[np.ndarray, np.ndarray]) -> None:
         """Update with an accepted measurement (the driven filter's tilts: linearised at the prediction, ``linearised``
-        from :meth:`_nis`)."""
+        = :meth:`_Layout.measure` there)."""
         if not self.imm:
             hx, h = linearised
             # filterpy's linear update on the linearised measurement: z - h(x) + H x has innovation z - h(x)
@@ -720,13 +745,12 @@ class Tracker:
             if not has or not self._start(z, r):
                 return None
             self._coast = 0
-            return self._record("ok", float("nan"), np.zeros(self._dim), (z, r), start=True)
-        bu = self._predict(u)
+            return self._record("ok", float("nan"), None, (z, r), start=True)
+        self._predict(u)
         status, nis = "predicted", float("nan")
         if has:
-            nis, linearised = self._nis(z, r)
+            nis = self._gated_update(z, r)
             if nis <= self.config.gate:
-                self._update(z, r, linearised)
                 status = "ok"
                 if self.layout.jitter is not None:
                     self._observe_spread(z, r)
@@ -743,15 +767,17 @@ class Tracker:
         if self._coast >= self.config.max_coast_steps and not self.fixed:
             status = "lost"
         restarted = status == "restarted"
-        return self._record(status, nis, np.zeros(self._dim) if restarted else bu, (z, r) if has else None, start=restarted)
+        return self._record(status, nis, None if restarted else u, (z, r) if has else None, start=restarted)
 
-    def _record(self, status: str, nis: float, bu: np.ndarray, measurement, *, start: bool = False) -> TrackEstimate:
+    def _record(self, status: str, nis: float, u: np.ndarray | None, measurement, *, start: bool = False) -> TrackEstimate:
+        """The step's estimate (and, with ``keep_history``, its history entry); ``u`` the input the step was predicted
+        with (None: none, or the filter (re)started)."""
         x, p = self._filter.x, self._filter.P
         if self.keep_history:
             if start:
                 self.starts.append(len(self.history))
             q = None if self.imm else self._filter.Q.copy()
-            self.history.append((x.copy(), p.copy(), bu, measurement, self._stage, q))
+            self.history.append((x.copy(), p.copy(), self._input_effect(u), measurement, self._stage, q))
             self.statuses.append(status)
         return _estimate_of(self.layout, x, p, status, nis, self._coast, self._stage)
 

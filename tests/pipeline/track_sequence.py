@@ -4,7 +4,9 @@ Used by ``test_track.py``'s refactor-equivalence check: ``data/track_reference.n
 holds these outputs as computed by ``pipeline/track.py`` before its speed-up
 (commit ccf190b), except the ``stage_position`` run's, rewritten when its results changed on purpose (the
 recorded stage's error spread taken per stretch between restarts, and the smoother's forward pass run again
-with the variance the whole recording shows); ``python tests/pipeline/track_sequence.py`` rewrites it all,
+with the variance the whole recording shows), and the ``fixed`` run's (a by the fixed model, servo's), added
+from the code of commit 09bfd08, before the fixed and driven filters' speed-up that took filterpy's own
+:math:`S^{-1}` for the gate; ``python tests/pipeline/track_sequence.py`` rewrites it all,
 which only a deliberate change of the trackers' results may do.
 """
 
@@ -22,12 +24,13 @@ FRAMES = 160
 _DRIVEN = ("none", "command", "stage_position")
 
 
-def _sequence(rng):
+def _sequence(rng, a_jumps: bool = False):
     """Per frame: a's and b's measured poses, the stage's accepted command and its recorded state.
 
     b rides a synthetic stage (lag 0.05 s) under a smooth command; a stands still.  Outliers at
     frames 40-41 (gated), no measurement at 60-63 (and of a at 0-2), a 400 µm jump of b's
-    measurement from frame 110 on (rejected five times, then the track restarts).
+    measurement from frame 110 on (rejected five times, then the track restarts).  With ``a_jumps``
+    a's measurement has the same: outliers at frames 80-81, a 400 µm jump from frame 130 on.
     """
     clock = SimulatedClock()
     stage = SyntheticStage(StagePose((0.0, 0.0, 800.0), (0.1, -0.05)), lag_s=0.05, clock=clock)
@@ -43,6 +46,8 @@ def _sequence(rng):
             p = truth + rng.normal(0.0, 0.02, 3) + (400.0 if name == "b" and k >= 110 else 0.0)
             if name == "b" and k in (40, 41):
                 p = p + 50.0
+            if name == "a" and a_jumps and k >= 80:
+                p = p + (50.0 if k in (80, 81) else 400.0 if k >= 130 else 0.0)
             if 60 <= k < 64 or (name == "a" and k < 3):
                 objects[name] = ObjectPose(None, None, 985.0, "missing")
             else:
@@ -55,13 +60,16 @@ def _sequence(rng):
     return out
 
 
-def run(driven: str) -> dict[str, np.ndarray]:
-    """Every step's filtered and smoothed (end centre, velocity, axis, axis rate, cov) of a and b, and their statuses."""
+def run(driven: str, a_fixed: bool = False) -> dict[str, np.ndarray]:
+    """Every step's filtered and smoothed (end centre, velocity, axis, axis rate, cov) of a and b, and their statuses.
+
+    With ``a_fixed`` a's filter is the fixed model, and a's measurements jump as b's do.
+    """
     # the defaults of ccf190b, where the reference was recorded (the IMM's noise defaults changed since)
-    track = TrackStage(keep_history=True, driven=driven, stage_lag_s=0.05, accel_um_s2=5.0, fast_jerk_um_s3=1e5)
+    track = TrackStage(keep_history=True, driven=driven, stage_lag_s=0.05, accel_um_s2=5.0, fast_jerk_um_s3=1e5, a_fixed=a_fixed)
     filtered = []
     previous: dict = {}
-    for k, (objects, commanded, recorded) in enumerate(_sequence(np.random.default_rng(14))):
+    for k, (objects, commanded, recorded) in enumerate(_sequence(np.random.default_rng(14), a_jumps=a_fixed)):
         t_ns = k * 20_000_000
         messages = {"/pose/raw": PosesMessage(t_ns, k, objects)}
         if driven == "stage_position":
@@ -83,7 +91,8 @@ def _table(kind: str, messages) -> dict[str, np.ndarray]:
 
 
 def all_runs() -> dict[str, np.ndarray]:
-    return {f"{driven}.{key}": value for driven in _DRIVEN for key, value in run(driven).items()}
+    runs = {f"{driven}.{key}": value for driven in _DRIVEN for key, value in run(driven).items()}
+    return runs | {f"fixed.{key}": value for key, value in run("command", a_fixed=True).items()}
 
 
 if __name__ == "__main__":
