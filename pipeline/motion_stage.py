@@ -100,21 +100,34 @@ def first_order_lag(dt_s: float, lag_s: float) -> tuple[float, float, float, flo
     return f_pv, f_vv, dt - f_pv, b_v
 
 
+def _tilt_trig(tilt_rad) -> tuple[float, float, float, float]:
+    """cos theta_x, sin theta_x, cos theta_y, sin theta_y of tilts (theta_x, theta_y) (rad)."""
+    tx, ty = check_vector(tilt_rad, "tilt_rad", 2).tolist()
+    return math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
+
+
+def _axis(cx: float, sx: float, cy: float, sy: float) -> np.ndarray:
+    return np.array([cx * sy, -sx, cx * cy])
+
+
+def _jacobian(cx: float, sx: float, cy: float, sy: float) -> np.ndarray:
+    return np.array([[-sx * sy, cx * cy], [-cx, 0.0], [-sx * cy, -cx * sy]])
+
+
 def axis_from_tilt(tilt_rad) -> np.ndarray:
     """b's unit axis for tilts (theta_x, theta_y) (rad): ``R_y(theta_y) R_x(theta_x) z``."""
-    return axis_and_jacobian(tilt_rad)[0]
+    return _axis(*_tilt_trig(tilt_rad))
 
 
 def axis_jacobian(tilt_rad) -> np.ndarray:
     """``d axis / d (theta_x, theta_y)`` (3x2) of :func:`axis_from_tilt`; its columns are orthogonal, of norms 1 and cos theta_x."""
-    return axis_and_jacobian(tilt_rad)[1]
+    return _jacobian(*_tilt_trig(tilt_rad))
 
 
 def axis_and_jacobian(tilt_rad) -> tuple[np.ndarray, np.ndarray]:
     """:func:`axis_from_tilt` (3,) and :func:`axis_jacobian` (3x2) of the same tilts (rad), from one set of sines and cosines."""
-    tx, ty = check_vector(tilt_rad, "tilt_rad", 2).tolist()
-    cx, sx, cy, sy = math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
-    return np.array([cx * sy, -sx, cx * cy]), np.array([[-sx * sy, cx * cy], [-cx, 0.0], [-sx * cy, -cx * sy]])
+    trig = _tilt_trig(tilt_rad)
+    return _axis(*trig), _jacobian(*trig)
 
 
 def tilt_from_axis(axis) -> np.ndarray:
