@@ -420,3 +420,23 @@ def test_the_speed_up_left_every_output_as_it_was():
             # 1e-9 of the array's largest entry: the same arithmetic up to reassociation (the smallest covariance
             # entries are differences of large ones)
             np.testing.assert_allclose(now[key], reference[key], rtol=1e-9, atol=1e-9 * np.nanmax(np.abs(reference[key])), err_msg=key)
+
+
+@pytest.mark.filterwarnings("ignore:invalid value:RuntimeWarning")  # LAPACK's NaNs of a singular matrix, before np.linalg's error
+def test_the_filters_inverse_and_the_gates_solve_are_numpys_to_the_bit():
+    # filterpy's inv hook and the gate take numpy's LAPACK call without np.linalg's wrapper: the very same numbers
+    # (the servo logs' bytes depend on it), and np.linalg's LinAlgError for a singular matrix
+    from pipeline.track import _inverse, _solve
+
+    rng = np.random.default_rng(3)
+    for n in (6, 10):
+        a = rng.normal(size=(n, n))
+        s = a @ a.T + np.diag(rng.uniform(1e-12, 1e3, n))  # a covariance's spread of scales
+        b = rng.normal(size=n)
+        assert np.array_equal(_inverse(s), np.linalg.inv(s))
+        assert np.array_equal(_solve(s, b), np.linalg.solve(s, b))
+    singular = np.ones((6, 6))
+    with pytest.raises(np.linalg.LinAlgError):
+        _inverse(singular)
+    with pytest.raises(np.linalg.LinAlgError):
+        _solve(singular, np.ones(6))
