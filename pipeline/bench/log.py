@@ -13,13 +13,31 @@ Measured in the same run, on the same bytes:
 * ``RunWriter`` at zstd level 1 (the default), level 3 (zstd's default) and
   uncompressed (level 0, as ``process`` writes a recording's PNG frames);
 * the foxglove-sdk writer alone at level 1 without the per-step flush (the
-  cost of crash safety);
-* peers: a plain ``write`` of the raw bytes with a flush per step, and
-  ``zstandard`` compressing them at level 1 in memory (all cores).
+  cost of crash safety), and with it but zstd on one thread
+  (``compression_threads=0``; by default the SDK's zstd runs one worker per
+  physical core);
+* peers: a plain ``write`` of the raw bytes with a flush per step;
+  ``zstandard`` compressing them in memory at level 1 on all cores and on one
+  thread, and on one thread with :data:`FAST_ZSTD_PARAMS`; and the least work
+  a writer of its own image chunks would do: each image's ``RawImage``
+  encoded into an MCAP message record, the record's CRC32 and its
+  compression by ``zstandard`` (level 1 or :data:`FAST_ZSTD_PARAMS`; on the
+  caller's thread, or on one worker thread per camera: both release the
+  GIL), written with a flush per step (no MCAP file: a floor of the cost,
+  not a writer).
+
+A last line shows whether the SDK releases the GIL while it compresses: how
+far a Python thread counting in a loop gets while the main thread logs and
+flushes eight frames as one image through the SDK, and while ``zstandard``
+compresses the same bytes, as a share of its count while the main thread
+sleeps.
 
 MB/s counts raw image bytes (10^6 bytes) per second of wall time, close
 included; the ratio is raw image bytes over file (or compressed) bytes.
-Files are written to the page cache like a real run (no fsync).
+Files are written to the page cache like a real run (no fsync).  The rows
+and the yardstick are timed in rounds, each once per round
+(:func:`~pipeline.bench._timing.interleaved_medians`), so that load coming
+and going over the minute the bench takes falls on all of them alike.
 
 A second table prices the crash safety for the small messages: the same
 messages of a step with every topic (eight JSON topics, two overlays and the
@@ -29,23 +47,32 @@ flush (a chunk boundary) after every step: time and file bytes per step.
 
 from __future__ import annotations
 
+import statistics
 import tempfile
+import threading
 import time
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from pipeline.bench._timing import QUIET_CANNY_MS, median_seconds, print_table, scaled_target, yardstick_ms
+from pipeline.bench._timing import QUIET_CANNY_MS, interleaved_medians, median_seconds, print_table, scaled_target, yardstick_ms
 
 HELP = "MCAP logging of two 2448x2048 mono8 images per step: MB/s and compression ratio"
 
 WIDTH, HEIGHT = 2448, 2048
 TARGET_MB_S = 2 * WIDTH * HEIGHT * 50 / 1e6
+#: zstd's fast strategy (level 1's) with a 2^10-entry hash table and 7-byte matches: on the rig's noisy images the
+#: match search finds next to nothing, the literals' Huffman coding does the compressing, and a table that stays in
+#: the L1 cache makes it faster at the same ratio (set as parameters: foxglove-sdk takes only a level).
+FAST_ZSTD_PARAMS = {"window_log": 17, "hash_log": 10, "chain_log": 10, "search_log": 1, "min_match": 7, "target_length": 0}
+OWN_CHUNKS = "peer: RawImage record, CRC, zstd, write: "
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--steps", type=int, default=30, help="steps (image pairs) per timed run (default 30)")
-    parser.add_argument("--repeat", type=int, default=3, help="timed runs per row; the median is shown (default 3)")
+    parser.add_argument("--repeat", type=int, default=3, help="timed rounds (each row once, then the yardstick); the medians are shown (default 3)")
     parser.add_argument("--small-steps", type=int, default=2000, help="steps of the small-message table (default 2000)")
     parser.add_argument("--dir", default=None, help="directory for the files (default: the system's temporary directory)")
 
@@ -108,15 +135,20 @@ def run(args) -> int:
 
         return write
 
-    def sdk_no_flush():
-        context = foxglove.Context()
-        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1)
-        with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options):
-            channels = {topic: _channel(topic, context) for topic in IMAGE_TOPICS}
-            for k, pair in enumerate(pairs):
-                for (topic, channel), img in zip(channels.items(), pair):
-                    channel.log(_raw_image(topic, img, k * 20_000_000), log_time=k * 20_000_000)
-        sizes["sdk"] = path.stat().st_size
+    def sdk(name: str, *, flush: bool, **options):
+        def write():
+            context = foxglove.Context()
+            writer_options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1, **options)
+            with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=writer_options) as mcap:
+                channels = {topic: _channel(topic, context) for topic in IMAGE_TOPICS}
+                for k, pair in enumerate(pairs):
+                    for (topic, channel), img in zip(channels.items(), pair):
+                        channel.log(_raw_image(topic, img, k * 20_000_000), log_time=k * 20_000_000)
+                    if flush:
+                        mcap.flush()
+            sizes[name] = path.stat().st_size
+
+        return write
 
     def raw_write():
         with open(path, "wb") as f:
@@ -125,42 +157,122 @@ def run(args) -> int:
                     f.write(img.data)
                 f.flush()
 
-    compressor = zstandard.ZstdCompressor(level=1, threads=-1)
+    def zstd_only(name: str, **compression):
+        compressor = zstandard.ZstdCompressor(**compression)
 
-    def zstd_only():
-        sizes["zstd"] = sum(len(compressor.compress(img.data)) for pair in pairs for img in pair)
+        def compress():
+            sizes[name] = sum(len(compressor.compress(img.data)) for pair in pairs for img in pair)
 
+        return compress
+
+    def own_chunks(name: str, threads: int, **compression):
+        compressors = [zstandard.ZstdCompressor(**compression) for _ in IMAGE_TOPICS]
+
+        def chunk(compressor, topic, img, k):
+            # a message record (MCAP spec: opcode, length, channel id, sequence, log and publish time, data) of the RawImage
+            data = _raw_image(topic, img, k * 20_000_000).encode()
+            record = b"\x05" + (22 + len(data)).to_bytes(8, "little") + bytes(2) + k.to_bytes(4, "little") + bytes(16) + data
+            return zlib.crc32(record).to_bytes(4, "little") + compressor.compress(record)
+
+        def write():
+            with open(path, "wb") as f, ThreadPoolExecutor(threads) as pool:
+                for k, pair in enumerate(pairs):
+                    for data in pool.map(chunk, compressors, IMAGE_TOPICS, pair, (k, k)):
+                        f.write(data)
+                    f.flush()
+            sizes[name] = path.stat().st_size
+
+        return write
+
+    level_1 = {"level": 1}
+    fast = {"compression_params": zstandard.ZstdCompressionParameters(strategy=zstandard.STRATEGY_FAST, **FAST_ZSTD_PARAMS)}
     rows_spec = [
         ("RunWriter, zstd level 1 (default)", run_writer(1, "l1"), "l1"),
         ("RunWriter, zstd level 3", run_writer(3, "l3"), "l3"),
         ("RunWriter, uncompressed (level 0)", run_writer(0, "l0"), "l0"),
-        ("foxglove-sdk writer, level 1, no flush", sdk_no_flush, "sdk"),
+        ("foxglove-sdk writer, level 1, no flush", sdk("sdk", flush=False), "sdk"),
+        ("foxglove-sdk writer, level 1, one zstd thread", sdk("sdk1", flush=True, compression_threads=0), "sdk1"),
         ("peer: raw write + flush per step", raw_write, None),
-        ("peer: zstandard level 1, in memory", zstd_only, "zstd"),
+        ("peer: zstandard level 1, in memory", zstd_only("zstd", level=1, threads=-1), "zstd"),
+        ("peer: zstandard level 1, one thread, in memory", zstd_only("zstd1", **level_1), "zstd1"),
+        ("peer: zstandard fast, one thread, in memory", zstd_only("fast", **fast), "fast"),
+        (OWN_CHUNKS + "level 1, one thread", own_chunks("own1", 1, **level_1), "own1"),
+        (OWN_CHUNKS + "level 1, a thread each", own_chunks("own2", 2, **level_1), "own2"),
+        (OWN_CHUNKS + "fast, one thread", own_chunks("fast1", 1, **fast), "fast1"),
+        (OWN_CHUNKS + "fast, a thread each", own_chunks("fast2", 2, **fast), "fast2"),
     ]
-    print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} "
+    print(f"{args.steps} steps x 2 images {WIDTH}x{HEIGHT} mono8 = {raw_bytes / 1e6:.0f} MB per run, median of {args.repeat} rounds "
           f"(file: {path}); other work may share the CPU")
-    canny_ms = yardstick_ms()
-    target = scaled_target(TARGET_MB_S, canny_ms, rate=True)
-    rows, ours = [], None
+    yardsticks = []
+    t0 = time.perf_counter()
     try:
-        for name, fn, key in rows_spec:
-            t0 = time.perf_counter()
-            seconds = median_seconds(fn, repeat=args.repeat, warmup=1)
-            rate = raw_bytes / seconds / 1e6
-            ours = ours or rate
-            ratio = raw_bytes / sizes[key] if key else 1.0
-            rows.append([name, rate, ratio, rate / target, "met" if rate >= target else "NOT MET", f"{time.perf_counter() - t0:.0f} s"])
+        seconds = interleaved_medians([fn for _, fn, _ in rows_spec] + [lambda: yardsticks.append(yardstick_ms())], repeat=args.repeat)
     finally:
         path.unlink(missing_ok=True)
+    canny_ms = statistics.median(yardsticks[1:])  # the rounds' (the first was the warm-up)
+    target = scaled_target(TARGET_MB_S, canny_ms, rate=True)
+    rows = []
+    for (name, _, key), s in zip(rows_spec, seconds):
+        rate = raw_bytes / s / 1e6
+        ratio = raw_bytes / sizes[key] if key else 1.0
+        rows.append([name, rate, ratio, rate / target, "met" if rate >= target else "NOT MET"])
+    ours = rows[0][1]
     print_table(f"MCAP logging, target >= {TARGET_MB_S:.0f} MB/s (two cameras at 50 Hz) at a {QUIET_CANNY_MS:g} ms Canny pair: "
-                f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", "", "bench time"], rows)
+                f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", ""], rows)
     peers = {name: rate for name, rate, *_ in rows}
     print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
-          f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd")
-    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms")
+          f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd, "
+          f"{ours / peers[OWN_CHUNKS + 'fast, one thread']:.2f} x image chunks of our own at zstd fast on one thread")
+    sdk_share, zstd_share = _gil_shares(frames)
+    print(f"a Python thread runs at {sdk_share:.0%} of its pace while the SDK logs and flushes an image, "
+          f"{zstd_share:.0%} while zstandard compresses it (the SDK {'holds' if sdk_share < 0.5 else 'releases'} the GIL)")
+    print(f"yardstick: cv2.Canny(50, 150) of both frames of a 2448x2048 pair, median {canny_ms:.2f} ms over the rounds "
+          f"({min(yardsticks[1:]):.2f}-{max(yardsticks[1:]):.2f}); bench time {time.perf_counter() - t0:.0f} s")
     _flush_cost(args, path)
     return 0
+
+
+def _gil_shares(frames: list[np.ndarray]) -> tuple[float, float]:
+    """How far a counting Python thread gets while the SDK logs + flushes eight frames as one image, and while zstandard compresses them.
+
+    Each as a share of its count per second while the main thread sleeps; one call spans ~0.1 s, far beyond the
+    interpreter's 5 ms switch interval, so a call that holds the GIL leaves the thread only the moments between calls.
+    """
+    import foxglove
+    import zstandard
+    from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+
+    from pipeline.log._writer import _channel, _raw_image
+
+    image = np.vstack(frames * 2)
+    running, count = True, [0]
+
+    def spin():
+        while running:
+            count[0] += 1
+
+    def pace(fn) -> float:
+        start, t0 = count[0], time.perf_counter()
+        fn()
+        return (count[0] - start) / (time.perf_counter() - t0)
+
+    with tempfile.TemporaryDirectory() as directory:
+        context = foxglove.Context()
+        options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1)
+        with foxglove.open_mcap(Path(directory) / "gil.mcap", context=context, writer_options=options) as mcap:
+            channel = _channel("/cam_i/image", context)
+            message = _raw_image("/cam_i/image", image, 0)
+            compressor = zstandard.ZstdCompressor(level=1)
+            thread = threading.Thread(target=spin)
+            thread.start()
+            try:
+                idle = pace(lambda: time.sleep(0.1))
+                sdk = pace(lambda: (channel.log(message, log_time=0), mcap.flush()))
+                zstd = pace(lambda: compressor.compress(image.data))
+            finally:
+                running = False
+                thread.join()
+    return sdk / idle, zstd / idle
 
 
 def _small_messages(count: int) -> list[list[tuple[str, object]]]:
