@@ -48,10 +48,11 @@ chunk index.  Inside ``with RunWriter(...)`` SIGINT and SIGTERM raise
 closed with its summary and footer; the previous handlers are restored on exit
 (only in the main thread, where Python delivers signals).
 
-Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): on this
-machine level 1 sustains the 500 MB/s two 50 Hz cameras need while zstd's
-default level 3 reaches about a fifth of that for a few percent better ratio
-(``microservo bench log`` measures both).
+Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1), the
+fastest the SDK takes: 0.9x of the 500 MB/s two 50 Hz cameras need on a quiet
+machine (scaled by the Canny yardstick), while zstd's default level 3 reaches
+about a fifth of that for a few percent better ratio (``microservo bench log``
+measures both, and what would reach the target: docs/speed.md).
 """
 
 from __future__ import annotations
