@@ -230,7 +230,7 @@ class TrackConfig:
     @property
     def gate(self) -> float:
         """Largest accepted squared Mahalanobis distance."""
-        return _chi2_6(self.gate_probability)
+        return _chi2(self.gate_probability, 6)
 
 
 @dataclass(frozen=True)
@@ -277,8 +277,9 @@ class TrackEstimate:
 
 
 @functools.lru_cache(maxsize=16)
-def _chi2_6(probability: float) -> float:
-    return float(chi2.ppf(probability, 6))
+def _chi2(probability: float, dof: int) -> float:
+    """The chi-square quantile at ``probability`` for ``dof`` degrees of freedom (a gate)."""
+    return float(chi2.ppf(probability, dof))
 
 
 @dataclass(frozen=True)
@@ -492,15 +493,13 @@ def fixed_model(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray
 def _lag_transition(dt: float, lag_s: float) -> np.ndarray:
     r"""One coordinate's (p, p', p'') transition when the acceleration dies out with time constant ``lag_s`` (Singer's model).
 
-    :math:`\ddot p_{k+1} = e^{-\Delta t / \tau} \ddot p_k`; velocity and
-    position integrate it exactly: :math:`\tau (1 - e^{-\Delta t / \tau})`
-    and :math:`\tau (\Delta t - \tau (1 - e^{-\Delta t / \tau}))` times
-    :math:`\ddot p_k`.  This is how a stage with a first-order velocity lag
-    (:func:`pipeline.motion_stage.first_order_lag`) approaches a new
-    commanded velocity.
+    A stage with a first-order velocity lag (:func:`pipeline.motion_stage.first_order_lag`) approaching a held
+    command :math:`u` has the acceleration :math:`\ddot p = (u - \dot p) / \tau`; in (p, p', p'') its exact step is
+    :math:`\ddot p_{k+1} = f_{vv} \ddot p_k`, :math:`\dot p_{k+1} = \dot p_k + \tau b_v \ddot p_k`,
+    :math:`p_{k+1} = p_k + \Delta t \dot p_k + \tau b_p \ddot p_k`.
     """
-    decay = math.exp(-dt / lag_s)
-    return np.array([[1.0, dt, lag_s * (dt - lag_s * (1.0 - decay))], [0.0, 1.0, lag_s * (1.0 - decay)], [0.0, 0.0, decay]])
+    _, f_vv, b_p, b_v = first_order_lag(dt, lag_s)
+    return np.array([[1.0, dt, lag_s * b_p], [0.0, 1.0, lag_s * b_v], [0.0, 0.0, f_vv]])
 
 
 def imm_models(config: TrackConfig, *, lag: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -959,7 +958,7 @@ def smooth(tracker: Tracker) -> list[TrackEstimate]:
             xs, ps = _rts(xs, ps, tracker.models[0][0], qs, np.array([h[2] for h in part]))
         else:
             backward = tracker.backward_priors([h[3] for h in part])
-            gate = float(chi2.ppf(tracker.config.gate_probability, tracker._dim))
+            gate = _chi2(tracker.config.gate_probability, tracker._dim)
             fused = [_fuse((h[0], h[1]), b, gate) for h, b in zip(part, backward)]
             xs, ps = np.array([f[0] for f in fused]), np.array([f[1] for f in fused])
         out += [_estimate_of(tracker.layout, x, p, status, float("nan"), 0, h[4]) for x, p, status, h in zip(xs, ps, tracker.statuses[lo:hi], part)]
