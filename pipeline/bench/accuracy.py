@@ -522,6 +522,11 @@ def _judge_servo_log(path) -> int:
     counts = {m: sum(1 for r in b_rows if r["motion"] == m) for m in MOTIONS}
     print_table(f"{path}: filtered (the loop's) and smoothed errors / raw error against the run's truth; b's steps: "
                 + ", ".join(f"{m} {n}" for m, n in counts.items()), _RATIO_HEADER, table)
+    for row in table:
+        for kind, target, oracle in (("filtered", row[3], row[5]), ("smoothed", row[7], row[9])):
+            if oracle > target:
+                print(f"  {row[0]}, {kind}: the raw poses' mean error leaves the oracle at {oracle:.3g} > {target}: no estimator "
+                      "from these poses reaches the target (their bias, e.g. an 8-bit sensor's quantisation: docs/servo-dynamics.md)")
     return 0
 
 
