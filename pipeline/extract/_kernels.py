@@ -8,8 +8,8 @@ level to the background's bright level, or back.
 Per scan line the kernel
 
 1. takes rough levels ``L``, ``R`` from the two halves of the segment
-   ``[c - radius - window - levels, c + radius + window + levels]`` on
-   either side of ``c``: the darkest mean of ``levels`` consecutive pixels
+   ``[c - radius - window - levels, c + radius + window + levels]`` (cut to
+   the part of the line clear of other objects) on either side of ``c``: the darkest mean of ``levels`` consecutive pixels
    in the dark half and the brightest in the bright half (a bright stripe
    inside the body, a dust speck on the background or the far end of
    another edge in the segment moves neither),
@@ -85,7 +85,8 @@ NOISE_FLOOR = 0.002
 
 @numba.njit(cache=True, nogil=True)
 def scan_edges(
-    img, lines, centers, skip, sign, radius, window, levels, max_spread, relative_contrast, noise_dark, noise_bright, pos, contrast, blur, flag
+    img, lines, centers, seg_lo, seg_hi, sign, radius, window, levels, max_spread, relative_contrast, noise_dark, noise_bright, pos,
+    contrast, blur, flag
 ):
     """Sub-pixel edge positions along rows of ``img`` (see the module docstring).
 
@@ -102,8 +103,12 @@ def scan_edges(
         Row of each scan line.
     centers : float64 array (N,)
         Predicted edge position on each line (column, px).
-    skip : bool array (N,)
-        Lines not to scan (flagged :data:`SKIPPED`).
+    seg_lo, seg_hi : float64 arrays (N,)
+        The part of each line the scan may read (columns, px; -inf and inf
+        for the whole line): the segment clear of other objects.  The
+        crossing is searched only where the window and a level group fit
+        inside it on both sides; a line with no such place (``seg_lo >=
+        seg_hi``, or too short) is flagged :data:`SKIPPED`.
     sign : int
         +1 when the level rises across the edge with the column index (dark
         at lower columns), -1 when it falls.
@@ -135,7 +140,7 @@ def scan_edges(
         blur[k] = np.nan
         r = lines[k]
         c = centers[k]
-        if skip[k]:
+        if not (seg_lo[k] < seg_hi[k]):
             flag[k] = SKIPPED
             continue
         if r < 0 or r >= h or not (c == c):
@@ -148,7 +153,15 @@ def scan_edges(
         if a0 < 0 or a1 >= w:
             flag[k] = OUTSIDE
             continue
-        ic = int(math.floor(c + 0.5))
+        # keep to the free segment: the crossing leaves room for the window and a level group on both sides
+        a0 = int(math.ceil(max(seg_lo[k], a0)))
+        a1 = int(math.floor(min(seg_hi[k], a1)))
+        lo = max(lo, a0 + window + levels)
+        hi = min(hi, a1 - window - levels)
+        ic = min(max(int(math.floor(c + 0.5)), a0 + levels - 1), a1 - levels)
+        if hi <= lo or ic < a0 + levels - 1:
+            flag[k] = SKIPPED
+            continue
         q_lo = _extreme_mean(img, r, a0, ic, levels, sign > 0)  # the lower columns' darkest (or brightest) group
         q_hi = _extreme_mean(img, r, ic + 1, a1 + 1, levels, sign < 0)
         if sign * (q_hi - q_lo) < 1.0:

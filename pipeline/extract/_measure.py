@@ -9,11 +9,14 @@ is exact for an edge crossing a scan line at any angle.
 **Limbs.**  Each limb is scanned on every line along the body from past the
 tangent point (the search radius plus the window past it, so the cap's
 corner stays out of the window) for ``limb_length_diameters`` diameters,
-within ``search_px`` of the predicted limb.  Lines whose window would come
-within ``margin_px`` of another object's predicted silhouette are not used
-(mutual blocking: edges are assigned to an object by the other object's
-prediction, which comes from the other view and the track), nor lines that
-leave the image.  The kernel's checks reject lines crossing another edge
+within ``search_px`` of the predicted limb.  Each line is read only where
+it stays ``margin_px`` plus the window away from another object's predicted
+silhouette (mutual blocking: edges are assigned to an object by the other
+object's prediction, which comes from the other view and the track); a line
+on which the other silhouette covers the predicted edge, or leaves no room
+for the window and the levels beside it, is not used, nor are lines that
+leave the image.  So two parts whose edges face each other across a gap
+(b lowered onto a) are both measured while the gap holds both windows.  The kernel's checks reject lines crossing another edge
 (the gripper, the platform, dust); lines with less than 80 % of the median
 contrast are dropped too (where the background darkens towards another
 edge).  Each limb's points get a robust line fit
@@ -269,35 +272,43 @@ def _along(vec, rows: bool):
     return (vec[1], vec[0]) if rows else (vec[0], vec[1])
 
 
-def _silhouette_hits(others: list[ViewOutline], y, x_lo, x_hi, margin: float, rows: bool) -> np.ndarray:
-    """Whether each scan segment ``[x_lo, x_hi]`` on line ``y`` comes within ``margin`` of another silhouette.
+def _free_segments(others: list[ViewOutline], y, x_pred, reach: float, clearance: float, rows: bool):
+    """The part of each scan segment ``x_pred +- reach`` on line ``y`` that stays ``clearance`` away from other silhouettes.
 
     Another object's silhouette is taken as the half-band ``|mu| <= w``,
     ``lambda >= -sqrt(t^T M t)`` of its predicted outline (it contains the end
-    ellipse), dilated by ``margin``.
+    ellipse), dilated by ``clearance``: convex, so each line crosses it in one
+    interval.  An interval that holds the predicted edge ``x_pred`` blocks the
+    line (an empty segment); one on either side of it ends the segment there.
+
+    Returns
+    -------
+    seg_lo, seg_hi : ndarray (N,)
+        Columns (or rows) of the free segments; -inf / inf where nothing
+        else is near, ``seg_lo >= seg_hi`` for a blocked line.
     """
-    hit = np.zeros(len(y), dtype=bool)
+    seg_lo = np.full(len(y), -np.inf)
+    seg_hi = np.full(len(y), np.inf)
     if not len(y):
-        return hit
-    reach = 0.5 * (x_hi[0] - x_lo[0])
+        return seg_lo, seg_hi
     for o in others:
         n = o.n
         ty, tx = _along(o.t, rows)
         ny, nx = _along(n, rows)
         ey, ex = _along(o.end_px, rows)
         # the scan segments' centres lie on a straight line: test its two ends first (all lines far away)
-        ends = [((y[k] - ey), 0.5 * (x_lo[k] + x_hi[k]) - ex) for k in (0, -1)]
+        ends = [((y[k] - ey), x_pred[k] - ex) for k in (0, -1)]
         lam = [dy * ty + dx * tx for dy, dx in ends]
         mu = [dy * ny + dx * nx for dy, dx in ends]
-        if (max(lam) + reach < -(o.cap_depth_px + margin)
-                or min(mu) - reach > o.half_width_px + margin or max(mu) + reach < -(o.half_width_px + margin)):
+        if (max(lam) + reach < -(o.cap_depth_px + clearance)
+                or min(mu) - reach > o.half_width_px + clearance or max(mu) + reach < -(o.half_width_px + clearance)):
             continue
         # mu(x) = (x - ex) nx + (y - ey) ny;  lam(x) = (x - ex) tx + (y - ey) ty
         lo = np.full(len(y), -np.inf)
         hi = np.full(len(y), np.inf)
         for coef, base, bound_lo, bound_hi in (
-            (nx, (y - ey) * ny, -(o.half_width_px + margin), o.half_width_px + margin),
-            (tx, (y - ey) * ty, -(o.cap_depth_px + margin), np.inf),
+            (nx, (y - ey) * ny, -(o.half_width_px + clearance), o.half_width_px + clearance),
+            (tx, (y - ey) * ty, -(o.cap_depth_px + clearance), np.inf),
         ):
             if abs(coef) < 1e-12:
                 inside = (base >= bound_lo) & (base <= bound_hi)
@@ -307,21 +318,27 @@ def _silhouette_hits(others: list[ViewOutline], y, x_lo, x_hi, margin: float, ro
             xb = ex + (bound_hi - base) / coef
             lo = np.maximum(lo, np.minimum(xa, xb))
             hi = np.minimum(hi, np.maximum(xa, xb))
-        hit |= (lo <= hi) & (hi >= x_lo) & (lo <= x_hi)
-    return hit
+        crossed = lo <= hi
+        blocked = crossed & (lo <= x_pred) & (hi >= x_pred)
+        seg_lo = np.where(crossed & (hi < x_pred), np.maximum(seg_lo, hi), seg_lo)
+        seg_hi = np.where(crossed & (lo > x_pred), np.minimum(seg_hi, lo), seg_hi)
+        seg_lo[blocked] = np.inf
+    return seg_lo, seg_hi
 
 
 def _scan(image, rows: bool, y, x_pred, sign: int, radius: float, window: int, params: MeasureParams, others, noise):
     """Run the kernel on the planned lines; returns (y, x, blur, outside count, blocked count) of the accepted edge points."""
     img = image if rows else image.T
     reach = radius + window + params.levels_px
-    skip = _silhouette_hits(others, y, x_pred - reach, x_pred + reach, params.margin_px, rows)
+    x_pred = np.ascontiguousarray(x_pred, dtype=np.float64)
+    # another object's edge is blurred over the window too: keep the segments clear of it by the margin and the window
+    seg_lo, seg_hi = _free_segments(others, y, x_pred, reach, params.margin_px + window, rows)
     lines = y.astype(np.int64)
     m = len(lines)
     pos, con, blur = np.empty(m), np.empty(m), np.empty(m)
     flag = np.empty(m, dtype=np.int64)
     if m:
-        K.scan_edges(img, lines, np.ascontiguousarray(x_pred, dtype=np.float64), skip, sign, float(radius), int(window),
+        K.scan_edges(img, lines, x_pred, seg_lo, seg_hi, sign, float(radius), int(window),
                      int(params.levels_px), float(params.max_spread), _RELATIVE_CONTRAST, float(noise[0]), float(noise[1]), pos, con,
                      blur, flag)
     counts = np.bincount(flag, minlength=K.SKIPPED + 1)

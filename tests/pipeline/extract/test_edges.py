@@ -15,12 +15,12 @@ LEVELS = 4
 EXACT_SENSOR = Sensor(bit_depth=16, full_well_e=math.inf, read_noise_e=0.0, black_level=0.0)  # coverage read back exactly
 
 
-def scan(img, rows, centers, sign, radius=6.0, window=6, skip=None, noise=(0.0, 0.0)):
+def scan(img, rows, centers, sign, radius=6.0, window=6, segments=None, noise=(0.0, 0.0)):
     n = len(rows)
     out = [np.empty(n), np.empty(n), np.empty(n), np.empty(n, dtype=np.int64)]
-    skip = np.zeros(n, dtype=bool) if skip is None else skip
-    K.scan_edges(img, np.asarray(rows, np.int64), np.asarray(centers, float), skip, sign, radius, window, LEVELS, 0.25, 0.8, *noise,
-                 *out)
+    seg_lo, seg_hi = (np.full(n, -np.inf), np.full(n, np.inf)) if segments is None else map(np.asarray, zip(*segments))
+    K.scan_edges(img, np.asarray(rows, np.int64), np.asarray(centers, float), seg_lo, seg_hi, sign, radius, window, LEVELS, 0.25,
+                 0.8, *noise, *out)
     return out  # pos, contrast, blur, flag
 
 
@@ -82,8 +82,9 @@ def test_lines_with_another_edge_low_contrast_or_outside_are_flagged():
     img[1, 47:49] = 20.0  # row 1: a dark blob just past the window, among the bright level's pixels
     img[2, :] = 200.0  # row 2: no edge at all
     img[3, 43] = 90.0  # row 3: a dust speck right next to the edge, in the window
+    free = (-np.inf, np.inf)
     pos, con, _, flag = scan(img, [0, 1, 2, 3, 4, 5], [39.0] * 5 + [75.0], 1, radius=4.0, window=5,
-                             skip=np.array([False, False, False, False, True, False]))
+                             segments=[free, free, free, free, (np.inf, np.inf), free])
     assert flag[0] == K.OK and pos[0] == pytest.approx(39.5, abs=1e-12) and con[0] == pytest.approx(180.0)
     assert flag[1] == K.NOT_FLAT
     assert flag[2] == K.LOW_CONTRAST
@@ -119,3 +120,20 @@ def test_location_fit_is_the_weighted_mean_of_the_inliers():
     assert not loc.inliers[:30].any()
     assert loc.value == pytest.approx(float((w * v[30:]).sum() / w.sum()), abs=1e-3 * loc.std)
     assert abs(loc.value - 7.0) < 4 * loc.std and loc.std == pytest.approx(1 / math.sqrt(w.sum()), rel=0.2)
+
+
+def test_a_line_is_read_only_within_its_free_segment():
+    # another part's dark end past the edge (b lowered onto a), its pixels among the bright level's group (rows 0, 1)
+    # or clear of it (row 2); the free segment keeps every read on this side of it
+    img = np.full((5, 80), 200.0)
+    img[:, :40] = 20.0  # the edge at u = 39.5
+    img[:2, 48:] = 20.0  # rows 0, 1: the other part from u = 47.5, inside the level group k0 + 6 .. k0 + 9
+    img[2:, 53:] = 20.0  # rows 2-4: from u = 52.5
+    free = (-np.inf, np.inf)
+    pos, _, _, flag = scan(img, [0, 1, 2, 3, 4], [39.0] * 5, 1, radius=4.0, window=5,
+                           segments=[free, (-np.inf, 47.0), (-np.inf, 52.0), (41.0, np.inf), (30.0, 47.0)])
+    assert flag[0] == K.NOT_FLAT  # read whole, the other part's pixels spoil the bright level
+    assert flag[1] != K.OK  # cut before it, no room for the window and a level group past the edge
+    assert flag[2] == K.OK and pos[2] == pytest.approx(39.5, abs=1e-12)
+    assert flag[3] == K.SKIPPED  # starts past the predicted edge: no room on the dark side
+    assert flag[4] == K.SKIPPED  # too short for a window and two level groups

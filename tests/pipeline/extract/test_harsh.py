@@ -163,13 +163,13 @@ def test_the_trend_test_rejects_a_stripe_tail_that_the_spread_test_lets_through(
     tail = 12.0 * np.exp(-0.5 * ((u - 27.0) / 2.5) ** 2)  # a stripe's tail (its centre 12.5 px inside): 2 % of the contrast at 9 px
     img = np.stack([step, step + tail * (u < 40)])
     out = [np.empty(2), np.empty(2), np.empty(2), np.empty(2, dtype=np.int64)]
-    K.scan_edges(img, np.array([0, 1]), np.array([39.5, 39.5]), np.zeros(2, bool), 1, 4.0, 5, 4, 0.25, 0.8, 0.3, 2.0, *out)
+    K.scan_edges(img, np.array([0, 1]), np.array([39.5, 39.5]), np.full(2, -np.inf), np.full(2, np.inf), 1, 4.0, 5, 4, 0.25, 0.8, 0.3, 2.0, *out)
     pos, _, _, flag = out
     assert flag[0] == K.OK and pos[0] == pytest.approx(39.5, abs=1e-12)
     assert flag[1] == K.NOT_FLAT  # the level pixels 6-9 px inside rise by 2 grey levels against a noise of 0.3 (0.36: the floor)
     assert flag[1] != K.NOT_FLAT or (tail[31:35].max() - tail[31:35].min()) < 0.25 * 180  # which the spread test lets through
     # with a noise ten times larger the same tail cannot be told from it and the line is kept
-    K.scan_edges(img, np.array([0, 1]), np.array([39.5, 39.5]), np.zeros(2, bool), 1, 4.0, 5, 4, 0.25, 0.8, 3.0, 3.0, *out)
+    K.scan_edges(img, np.array([0, 1]), np.array([39.5, 39.5]), np.full(2, -np.inf), np.full(2, np.inf), 1, 4.0, 5, 4, 0.25, 0.8, 3.0, 3.0, *out)
     assert (out[3] == K.OK).all()
 
 
