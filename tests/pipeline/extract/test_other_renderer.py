@@ -59,8 +59,19 @@ def _coverage(hull: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     for y, x in zip(*np.nonzero(border)):
         square = np.array([[x - 0.5, y - 0.5], [x + 0.5, y - 0.5], [x + 0.5, y + 0.5], [x - 0.5, y + 0.5]], np.float32)
         area, _ = cv2.intersectConvexConvex(square, hull)
-        cover[y, x] = max(area, 0.0)
+        cover[y, x] = area if 0.0 <= area <= 1.0 else _sampled_area(hull, x, y)
     return cover
+
+
+def _sampled_area(hull: np.ndarray, x: int, y: int, n: int = 128) -> float:
+    """Pixel (x, y)'s area inside the convex ``hull`` from n x n samples: where OpenCV's intersection fails (it returns
+    the hull's own area for an odd pixel now and then)."""
+    s = (np.arange(n) + 0.5) / n - 0.5
+    px, py = np.meshgrid(x + s, y + s)
+    edge = np.roll(hull, -1, axis=0) - hull
+    cross = edge[:, 0, None, None] * (py - hull[:, 1, None, None]) - edge[:, 1, None, None] * (px - hull[:, 0, None, None])
+    inside = (cross >= 0).all(axis=0) | (cross <= 0).all(axis=0)
+    return float(inside.mean())
 
 
 def _frames(camera, parts, rng, count: int, *, blur_px: float = 1.3) -> list[np.ndarray]:
