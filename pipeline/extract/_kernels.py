@@ -9,8 +9,9 @@ Per scan line the kernel
 
 1. takes rough levels ``L``, ``R`` from the two halves of the segment
    ``[c - radius - window - levels, c + radius + window + levels]`` (cut to
-   the part of the line clear of other objects) on either side of ``c``: the darkest mean of ``levels`` consecutive pixels
-   in the dark half and the brightest in the bright half (a bright stripe
+   the part of the line clear of other objects) on either side of ``c``:
+   the darkest mean of ``levels`` consecutive pixels in the dark half and
+   the brightest in the bright half (a bright stripe
    inside the body, a dust speck on the background or the far end of
    another edge in the segment moves neither),
    and finds the crossing of ``(L + R) / 2`` with the expected polarity that

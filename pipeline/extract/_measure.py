@@ -16,7 +16,8 @@ object's prediction, which comes from the other view and the track); a line
 on which the other silhouette covers the predicted edge, or leaves no room
 for the window and the levels beside it, is not used, nor are lines that
 leave the image.  So two parts whose edges face each other across a gap
-(b lowered onto a) are both measured while the gap holds both windows.  The kernel's checks reject lines crossing another edge
+(b lowered onto a) are both measured while the gap holds both windows.
+The kernel's checks reject lines crossing another edge
 (the gripper, the platform, dust); lines with less than 80 % of the median
 contrast are dropped too (where the background darkens towards another
 edge).  Each limb's points get a robust line fit
