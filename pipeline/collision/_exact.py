@@ -89,6 +89,10 @@ _T_GRID = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)))  # 15 degree steps of
 # that come close: a table, so that the rescan calls no trigonometric function either
 _T_FINE = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)[:-1, None] + np.linspace(0.0, 7.5, 17)))
 _GRID_MAX = _T_GRID.shape[0]
+# cos x and sin x of the front half's grid points, as _cs computes them (the same roundings):
+# the grid's samples then divide nothing either
+_C_GRID = (1.0 - _T_GRID * _T_GRID) * (1.0 / (1.0 + _T_GRID * _T_GRID))
+_S_GRID = 2.0 * _T_GRID * (1.0 / (1.0 + _T_GRID * _T_GRID))
 #: Length of the work space signed_distance needs: quartic breaks, roots, samples, slopes and gaps.
 SCRATCH_LEN = 24 + 48 + 3 * _GRID_MAX
 
@@ -141,10 +145,12 @@ def _monotone_root(c4, c3, c2, c1, c0, lo, hi, flo, fhi, tol):
             hi = x
         dfx = ((d4 * x + d3) * x + d2) * x + d1
         xn = x - fx / dfx if dfx != 0.0 else 0.5 * (lo + hi)
+        if abs(xn - x) < tol:
+            # converged: tested before the bracket, which the last step may graze (x is
+            # then an end of it, and a bisection from there would start the search over)
+            return xn
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) < tol:
-            return xn
         x = xn
     return x
 
@@ -187,6 +193,18 @@ def _quadratic_roots(a, b, c):
 
 
 @njit(cache=True, error_model="numpy")
+def _cubic_polish(x, b, c, d):
+    """Two Newton steps on the monic cubic ``t^3 + b t^2 + c t + d`` from ``x``."""
+    for _ in range(2):
+        f = ((x + b) * x + c) * x + d
+        df = (3.0 * x + 2.0 * b) * x + c
+        if df == 0.0:
+            break
+        x -= f / df
+    return x
+
+
+@njit(cache=True, error_model="numpy")
 def _cubic_roots(a, b, c, d):
     """Real roots of ``a t^3 + b t^2 + c t + d``: (r0, r1, r2, count), each polished by Newton.
 
@@ -201,30 +219,20 @@ def _cubic_roots(a, b, c, d):
     shift = b / 3.0
     p = c - b * shift
     q = d - shift * c + 2.0 * shift * shift * shift
-    roots = [0.0, 0.0, 0.0]
+    # scalars, not a list: a list is a heap allocation per call
     if p < 0.0 and 4.0 * p * p * p + 27.0 * q * q <= 0.0:
         m_ = 2.0 * math.sqrt(-p / 3.0)
         arg = max(-1.0, min(1.0, 3.0 * q / (p * m_)))
         phi = math.acos(arg) / 3.0
-        for k in range(3):
-            roots[k] = m_ * math.cos(phi - 2.0 * math.pi * k / 3.0) - shift
-        count = 3
-    else:
-        sq = math.sqrt(max(0.0, q * q / 4.0 + p * p * p / 27.0))
-        u = -0.5 * q + math.copysign(sq, -q)
-        u = math.copysign(abs(u) ** (1.0 / 3.0), u)
-        roots[0] = (u - p / (3.0 * u) if u != 0.0 else 0.0) - shift
-        count = 1
-    for k in range(count):
-        x = roots[k]
-        for _ in range(2):
-            f = ((x + b) * x + c) * x + d
-            df = (3.0 * x + 2.0 * b) * x + c
-            if df == 0.0:
-                break
-            x -= f / df
-        roots[k] = x
-    return roots[0], roots[1], roots[2], count
+        r0 = _cubic_polish(m_ * math.cos(phi) - shift, b, c, d)
+        r1 = _cubic_polish(m_ * math.cos(phi - 2.0 * math.pi / 3.0) - shift, b, c, d)
+        r2 = _cubic_polish(m_ * math.cos(phi - 2.0 * math.pi * 2 / 3.0) - shift, b, c, d)
+        return r0, r1, r2, 3
+    sq = math.sqrt(max(0.0, q * q / 4.0 + p * p * p / 27.0))
+    u = -0.5 * q + math.copysign(sq, -q)
+    u = math.copysign(abs(u) ** (1.0 / 3.0), u)
+    r0 = _cubic_polish((u - p / (3.0 * u) if u != 0.0 else 0.0) - shift, b, c, d)
+    return r0, 0.0, 0.0, 1
 
 
 @njit(cache=True, error_model="numpy")
@@ -278,6 +286,12 @@ def _rimrim(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
     the nearest point of the other rim, -1 for the farthest.
     """
     c, sn = _cs(t, back)
+    return _rimrim_cs(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+
+
+@njit(cache=True, error_model="numpy")
+def _rimrim_cs(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """:func:`_rimrim` at the rim angle of cosine ``c`` and sine ``sn``."""
     c2 = c * c - sn * sn
     sn2 = 2.0 * sn * c
     s = s0 + s1 * c + s2 * sn
@@ -308,21 +322,23 @@ def _rimrim_root(lo, hi, flo, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb
             hi = x
         dfdt = dfx * 2.0 / (1.0 + x * x)
         xn = x - fx / dfdt if dfdt != 0.0 else 0.5 * (lo + hi)
+        if abs(xn - x) < _ROOT_TOL:
+            # converged (tested before the bracket, as in _monotone_root)
+            return xn
         if not (min(lo, hi) < xn < max(lo, hi)):
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) < _ROOT_TOL:
-            return xn
         x = xn
     return x
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _rimrim_gap(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
-    """|p - q| at the rim angle of ``t``: the rim point p and the nearest (farthest) point q of the other rim."""
-    c, sn = _cs(t, back)
+def _rimrim_gap(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """|p - q| at the rim angle of cosine ``c`` and sine ``sn``: the rim point p and the nearest (farthest) point q of the other rim."""
     s = s0 + s1 * c + s2 * sn
     rho = math.sqrt(max(k0 + a1 * c + b1 * sn + a2 * (c * c - sn * sn) + b2 * 2.0 * sn * c, 0.0))
-    return math.hypot(s, rho - sig * rb)
+    # a bound for the scan's skips, so no need for hypot's care (a libm call, a fifth of a gap's time)
+    u = rho - sig * rb
+    return math.sqrt(s * s + u * u)
 
 
 @njit(cache=True, error_model="numpy")
@@ -388,13 +404,15 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, c
     scan = limit < 0.0
     if not scan:
         for k in range(n):
-            g[k] = _rimrim_gap(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            c, sn = (-_C_GRID[k], -_S_GRID[k]) if back else (_C_GRID[k], _S_GRID[k])
+            g[k] = _rimrim_gap(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
             scan = scan or (k > 0 and 0.5 * (g[k - 1] + g[k]) - ra * half_step < cut)
     if not scan:
         return m
     fmax = 0.0
     for k in range(n):
-        f[k], df[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+        c, sn = (-_C_GRID[k], -_S_GRID[k]) if back else (_C_GRID[k], _S_GRID[k])
+        f[k], df[k] = _rimrim_cs(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
         fmax = max(fmax, abs(f[k]))
     # rims apart by more than ra times half a step vary smoothly over one interval
     limit = min(limit, ra * half_step)
@@ -590,7 +608,8 @@ def _rim_vs_axis(cr, e1, e2, rr, cx, dx, towards, coeffs, delta, da, ra, db, rb,
 def _rho_range(coeffs):
     """Bounds of ``sqrt(k0 + a1 cos x + b1 sin x + a2 cos 2x + b2 sin 2x)`` over x."""
     k0, a1, b1, a2, b2 = coeffs
-    amp = math.hypot(a1, b1) + math.hypot(a2, b2)
+    # a bound, so no need for hypot's care (a libm call)
+    amp = math.sqrt(a1 * a1 + b1 * b1) + math.sqrt(a2 * a2 + b2 * b2)
     return math.sqrt(max(0.0, k0 - amp)), math.sqrt(max(0.0, k0 + amp))
 
 

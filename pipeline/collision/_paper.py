@@ -110,10 +110,12 @@ def _ray_on_curve(bx, by, rx, ry, ra, n):
         else:
             hi = x
         xn = x - fx / dfx if dfx != 0.0 else 0.5 * (lo + hi)
+        if abs(xn - x) < 1e-13:
+            # converged; tested before the bracket, which the last step may graze (x is
+            # then an end of it and a bisection from there would start over)
+            return xn
         if not lo < xn < hi:
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) < 1e-13:
-            return xn
         x = xn
     return x
 
