@@ -276,7 +276,9 @@ def _pair_packed(pa, pb, touch_tol, perp_tol, paper_literal, out):
 
 
 @njit(cache=True, parallel=True)
-def _batch(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, contact_only, case, contact, sd, xc, w, p, q, fa, fb, deltas):
+def _batch(ca, da, na, dia_a, cb, db, nb, dia_b, touch_tol, perp_tol, paper_literal, contact_only, case, contact, sd, xc, w, p, q, fa, fb, deltas):
+    """All pairs, in chunks over the threads; the axes ``da``, ``db`` are divided by their norms ``na``, ``nb`` here
+    (the same division numpy's would be, without its (N, 3) temporaries on one thread)."""
     n = ca.shape[0]
     chunk = 256
     for c in prange((n + chunk - 1) // chunk):
@@ -284,10 +286,10 @@ def _batch(ca, da, dia_a, cb, db, dia_b, touch_tol, perp_tol, paper_literal, con
         for k in range(c * chunk, min(n, (c + 1) * chunk)):
             r = _pair(
                 (ca[k, 0], ca[k, 1], ca[k, 2]),
-                (da[k, 0], da[k, 1], da[k, 2]),
+                (da[k, 0] / na[k], da[k, 1] / na[k], da[k, 2] / na[k]),
                 dia_a[k],
                 (cb[k, 0], cb[k, 1], cb[k, 2]),
-                (db[k, 0], db[k, 1], db[k, 2]),
+                (db[k, 0] / nb[k], db[k, 1] / nb[k], db[k, 2] / nb[k]),
                 dia_b[k],
                 touch_tol,
                 perp_tol,
@@ -402,21 +404,23 @@ def detect_batch(
     for name, size in sizes.items():
         if size != n:
             raise ValueError(f"{name}: expected {n} rows to match the other arguments, got {size}")
+    norms = {}
     for name in ("a_axes", "b_axes"):
-        norms = np.sqrt(np.einsum("ij,ij->i", args[name], args[name]))  # a third of np.linalg.norm's time
-        if np.any(norms == 0.0):
-            raise ValueError(f"{name}: expected non-zero directions, got a zero row at index {int(np.argmin(norms))}")
-        args[name] = args[name] / norms[:, None]
+        norms[name] = np.sqrt(np.einsum("ij,ij->i", args[name], args[name]))  # a third of np.linalg.norm's time
+        if np.any(norms[name] == 0.0):
+            raise ValueError(f"{name}: expected non-zero directions, got a zero row at index {int(np.argmin(norms[name]))}")
     for name in ("a_diameters", "b_diameters"):
         if np.any(args[name] <= 0.0):
             k = int(np.argmin(args[name]))
             raise ValueError(f"{name}: expected numbers > 0, got {args[name][k]} at index {k}")
-    full = [np.ascontiguousarray(np.broadcast_to(v, (n,) + v.shape[1:])) for v in args.values()]
-    return _run_batch(*full, touch_tol_um, perp_tol, paper_literal, need == "contact")
+    ca, da, dia_a, cb, db, dia_b, na, nb = (
+        np.ascontiguousarray(np.broadcast_to(v, (n,) + v.shape[1:])) for v in (*args.values(), norms["a_axes"], norms["b_axes"])
+    )
+    return _run_batch(ca, da, na, dia_a, cb, db, nb, dia_b, touch_tol_um, perp_tol, paper_literal, need == "contact")
 
 
-def _run_batch(ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, paper_literal, contact_only=False) -> BatchReport:
-    """The compiled batch on validated, contiguous (N, 3) and (N,) arrays."""
+def _run_batch(ca, da, na, dia_a, cb, db, nb, dia_b, touch_tol_um, perp_tol, paper_literal, contact_only=False) -> BatchReport:
+    """The compiled batch on validated, contiguous (N, 3) and (N,) arrays; the axes ``da / na``, ``db / nb``."""
     n = ca.shape[0]
     case = np.empty(n, np.int64)
     contact = np.empty(n, np.bool_)
@@ -426,7 +430,7 @@ def _run_batch(ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, paper_liter
     fb = np.empty(n, np.int64)
     deltas = np.empty((n, N_PARAMS))
     _batch(
-        ca, da, dia_a, cb, db, dia_b, touch_tol_um, perp_tol, int(bool(paper_literal)), int(contact_only),
+        ca, da, na, dia_a, cb, db, nb, dia_b, touch_tol_um, perp_tol, int(bool(paper_literal)), int(contact_only),
         case, contact, sd, xc, w, p, q, fa, fb, deltas,
     )
     if contact_only:
@@ -465,7 +469,8 @@ def detect_many(cylinders, **options) -> dict[tuple[int, int], CollisionReport]:
     axes = np.array([c.axis for c in cylinders])
     dias = np.array([c.diameter_um for c in cylinders])
     # the cylinders are validated already: straight to the kernel, on their exact floats
-    batch = _run_batch(centers[ia], axes[ia], dias[ia], centers[ib], axes[ib], dias[ib], touch_tol_um, perp_tol, paper_literal)
+    ones = np.ones(len(pairs))  # unit axes already: divided by 1, exactly
+    batch = _run_batch(centers[ia], axes[ia], ones, dias[ia], centers[ib], axes[ib], ones, dias[ib], touch_tol_um, perp_tol, paper_literal)
     return {pair: batch[k] for k, pair in enumerate(pairs)}
 
 
