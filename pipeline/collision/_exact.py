@@ -717,28 +717,37 @@ _S9 = np.sin(np.linspace(0.0, np.pi, 9))
 
 
 @njit(cache=True, error_model="numpy")
-def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
+def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw, start):
     """Minimise ``o`` on the lune edge ``cos th n + sin th m``, th in [0, pi].
 
     The edge is the half great circle perpendicular to ``axis`` on which
-    ``sign * w . other >= 0``.  Nine samples; from the lowest negative one,
-    Newton steps along the circle (strictly convex where o < 0), each step
-    kept only if it lowers ``o`` and stays on the edge, until a step is
-    below ``_ROOT_TOL`` or is taken in full where the quadratic model's gain
-    (Newton's decrement) is below ``_DECREMENT_REL`` of |o|: there the step
-    leaves an error of about its square, and a further one would not change ``o``.
+    ``sign * w . other >= 0``.  It starts from the point of the edge nearest
+    the unit ``start`` when ``o`` is negative there (the zero vector: no start),
+    else from the lowest negative of nine samples; then Newton steps along the
+    circle (strictly convex where o < 0), each step kept only if it lowers ``o``
+    and stays on the edge, until a step is below ``_ROOT_TOL`` or the quadratic
+    model's gain (Newton's decrement) is below ``_DECREMENT_REL`` of |o|: that
+    last step is taken in full, whatever the rounding of ``o`` says (a change
+    of o below its own rounding), so the end is the root of the derivative to
+    the double, wherever the descent started.
     """
-    kb = -1
-    ob = 0.0
-    for k in range(9):
-        w = axpy(_C9[k], n, scale(m, _S9[k]))
+    o = 0.0
+    # in the edge's own basis (a rejection from the axis would leave the rounding of a start
+    # near the axis across the edge, where o changes fast)
+    w = unit(axpy(dot(start, n), n, scale(m, dot(start, m))))
+    if norm(w) > 0.0 and sign * dot(w, other) >= 0.0:
         o = _o(w, delta, da, ra, db, rb)
-        if o < ob:
-            ob, kb = o, k
-    if kb < 0:
-        return best, bw
-    w = axpy(_C9[kb], n, scale(m, _S9[kb]))
-    o = ob
+    if not o < 0.0:
+        kb = -1
+        o = 0.0
+        for k in range(9):
+            w = axpy(_C9[k], n, scale(m, _S9[k]))
+            sample = _o(w, delta, da, ra, db, rb)
+            if sample < o:
+                o, kb = sample, k
+        if kb < 0:
+            return best, bw
+        w = axpy(_C9[kb], n, scale(m, _S9[kb]))
     for _ in range(40):
         dw = cross(axis, w)
         g, pa, npa, pb, npb = _grad(w, delta, da, ra, db, rb)
@@ -749,9 +758,13 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
         if not d2 > 0.0:
             break
         xi = -d1 / d2
-        # the model gains next to nothing: this step, taken in full, is the last
-        last = 0.5 * d1 * d1 / d2 <= _DECREMENT_REL * abs(o)
-        full = xi
+        if 0.5 * d1 * d1 / d2 <= _DECREMENT_REL * abs(o):
+            # the model gains next to nothing: this step, taken in full, is the last
+            wn = axpy(xi, dw, w)
+            wn = scale(wn, 1.0 / norm(wn))
+            if sign * dot(wn, other) >= 0.0:
+                w, o = wn, _o(wn, delta, da, ra, db, rb)
+            break
         on = math.inf
         wn = w
         for _ in range(20):
@@ -764,7 +777,7 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
         if not on <= o:
             break
         w, o = wn, on
-        if abs(xi) < _ROOT_TOL or (last and xi == full):
+        if abs(xi) < _ROOT_TOL:
             break
     if o < best:
         best, bw = o, w
@@ -934,6 +947,8 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     # edge (the one the interior descent left the lune through first), then inside again
     if nn > _PARALLEL_EPS and not overlap:
         a_first = True
+        # where the interior descent left the lune: the first edge descent starts from its nearest point
+        w = (0.0, 0.0, 0.0)
         if best < 0.0:
             best, bw, ok, p, q, fa, fb, w = _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, 1)
             if ok:
@@ -941,10 +956,11 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
             # left through B's side only: B's edge first
             a_first = not (dot(w, db) < -_K_EPS and dot(w, da) <= _K_EPS)
         for edge in range(2):
+            start = w if edge == 0 else (0.0, 0.0, 0.0)
             if (edge == 0) == a_first:
-                best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw)
+                best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw, start)
             else:
-                best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw)
+                best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw, start)
             ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
             if ok or (contact_only and best < 0.0):
                 return -best, bw, p, q, fa, fb
