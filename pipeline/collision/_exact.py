@@ -75,6 +75,7 @@ _FEATURE_EPS = 1e-6  # |P w| or w.d below this: take the support as a face or a 
 _GAP_REL = 1e-11  # duality gap, relative to the scene size, that certifies a distance
 _ROOT_TOL = 1e-10  # rad; Newton step that ends a root polish (o errs by its square)
 _DECREMENT_REL = 1e-16  # a descent stops where Newton's model gains less than this fraction of |o|
+_O_ROUND_REL = 1e-15  # rounding of o, relative to the scene: an edge step that gains less is not for o to judge
 _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may hide two roots
 
 
@@ -726,11 +727,12 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw, star
     else from the lowest negative of nine samples; then Newton steps along the
     circle (strictly convex where o < 0), each step kept only if it lowers ``o``
     and stays on the edge, until a step is below ``_ROOT_TOL`` or the quadratic
-    model's gain (Newton's decrement) is below ``_DECREMENT_REL`` of |o|: that
-    last step is taken in full, whatever the rounding of ``o`` says (a change
-    of o below its own rounding), so the end is the root of the derivative to
-    the double, wherever the descent started.
+    model's gain (Newton's decrement) is below ``_DECREMENT_REL`` of |o| or
+    below o's own rounding (``_O_ROUND_REL`` of the scene): that last step is
+    taken in full, whatever the rounding of ``o`` says, so the end is the root
+    of the derivative to the double, wherever the descent started.
     """
+    scene = ra + rb + norm(delta)
     o = 0.0
     # in the edge's own basis (a rejection from the axis would leave the rounding of a start
     # near the axis across the edge, where o changes fast)
@@ -758,8 +760,9 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw, star
         if not d2 > 0.0:
             break
         xi = -d1 / d2
-        if 0.5 * d1 * d1 / d2 <= _DECREMENT_REL * abs(o):
-            # the model gains next to nothing: this step, taken in full, is the last
+        if 0.5 * d1 * d1 / d2 <= max(_DECREMENT_REL * abs(o), _O_ROUND_REL * scene):
+            # the model gains next to nothing, or less than o's rounding could show: this
+            # step, taken in full, is the last
             wn = axpy(xi, dw, w)
             wn = scale(wn, 1.0 / norm(wn))
             if sign * dot(wn, other) >= 0.0:
@@ -947,7 +950,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     # edge (the one the interior descent left the lune through first), then inside again
     if nn > _PARALLEL_EPS and not overlap:
         a_first = True
-        # where the interior descent left the lune: the first edge descent starts from its nearest point
+        # where the interior descent left the lune: the edge descents start from its nearest points
         w = (0.0, 0.0, 0.0)
         if best < 0.0:
             best, bw, ok, p, q, fa, fb, w = _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, 1)
@@ -956,11 +959,10 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
             # left through B's side only: B's edge first
             a_first = not (dot(w, db) < -_K_EPS and dot(w, da) <= _K_EPS)
         for edge in range(2):
-            start = w if edge == 0 else (0.0, 0.0, 0.0)
             if (edge == 0) == a_first:
-                best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw, start)
+                best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw, w)
             else:
-                best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw, start)
+                best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw, w)
             ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
             if ok or (contact_only and best < 0.0):
                 return -best, bw, p, q, fa, fb
