@@ -75,6 +75,7 @@ _FEATURE_EPS = 1e-6  # |P w| or w.d below this: take the support as a face or a 
 _GAP_REL = 1e-11  # duality gap, relative to the scene size, that certifies a distance
 _ROOT_TOL = 1e-10  # rad; Newton step that ends a root polish (o errs by its square)
 _DECREMENT_REL = 1e-16  # a descent stops where Newton's model gains less than this fraction of |o|
+_O_ROUND_REL = 1e-15  # rounding of o, relative to the scene: an edge step that gains less is not for o to judge
 _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may hide two roots
 
 
@@ -89,6 +90,10 @@ _T_GRID = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)))  # 15 degree steps of
 # that come close: a table, so that the rescan calls no trigonometric function either
 _T_FINE = np.tan(np.radians(np.linspace(-52.5, 52.5, 15)[:-1, None] + np.linspace(0.0, 7.5, 17)))
 _GRID_MAX = _T_GRID.shape[0]
+# cos x and sin x of the front half's grid points, as _cs computes them (the same roundings):
+# the grid's samples then divide nothing either
+_C_GRID = (1.0 - _T_GRID * _T_GRID) * (1.0 / (1.0 + _T_GRID * _T_GRID))
+_S_GRID = 2.0 * _T_GRID * (1.0 / (1.0 + _T_GRID * _T_GRID))
 #: Length of the work space signed_distance needs: quartic breaks, roots, samples, slopes and gaps.
 SCRATCH_LEN = 24 + 48 + 3 * _GRID_MAX
 
@@ -141,10 +146,12 @@ def _monotone_root(c4, c3, c2, c1, c0, lo, hi, flo, fhi, tol):
             hi = x
         dfx = ((d4 * x + d3) * x + d2) * x + d1
         xn = x - fx / dfx if dfx != 0.0 else 0.5 * (lo + hi)
+        if abs(xn - x) < tol:
+            # converged: tested before the bracket, which the last step may graze (x is
+            # then an end of it, and a bisection from there would start the search over)
+            return xn
         if not (lo < xn < hi):
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) < tol:
-            return xn
         x = xn
     return x
 
@@ -187,6 +194,18 @@ def _quadratic_roots(a, b, c):
 
 
 @njit(cache=True, error_model="numpy")
+def _cubic_polish(x, b, c, d):
+    """Two Newton steps on the monic cubic ``t^3 + b t^2 + c t + d`` from ``x``."""
+    for _ in range(2):
+        f = ((x + b) * x + c) * x + d
+        df = (3.0 * x + 2.0 * b) * x + c
+        if df == 0.0:
+            break
+        x -= f / df
+    return x
+
+
+@njit(cache=True, error_model="numpy")
 def _cubic_roots(a, b, c, d):
     """Real roots of ``a t^3 + b t^2 + c t + d``: (r0, r1, r2, count), each polished by Newton.
 
@@ -201,30 +220,20 @@ def _cubic_roots(a, b, c, d):
     shift = b / 3.0
     p = c - b * shift
     q = d - shift * c + 2.0 * shift * shift * shift
-    roots = [0.0, 0.0, 0.0]
+    # scalars, not a list: a list is a heap allocation per call
     if p < 0.0 and 4.0 * p * p * p + 27.0 * q * q <= 0.0:
         m_ = 2.0 * math.sqrt(-p / 3.0)
         arg = max(-1.0, min(1.0, 3.0 * q / (p * m_)))
         phi = math.acos(arg) / 3.0
-        for k in range(3):
-            roots[k] = m_ * math.cos(phi - 2.0 * math.pi * k / 3.0) - shift
-        count = 3
-    else:
-        sq = math.sqrt(max(0.0, q * q / 4.0 + p * p * p / 27.0))
-        u = -0.5 * q + math.copysign(sq, -q)
-        u = math.copysign(abs(u) ** (1.0 / 3.0), u)
-        roots[0] = (u - p / (3.0 * u) if u != 0.0 else 0.0) - shift
-        count = 1
-    for k in range(count):
-        x = roots[k]
-        for _ in range(2):
-            f = ((x + b) * x + c) * x + d
-            df = (3.0 * x + 2.0 * b) * x + c
-            if df == 0.0:
-                break
-            x -= f / df
-        roots[k] = x
-    return roots[0], roots[1], roots[2], count
+        r0 = _cubic_polish(m_ * math.cos(phi) - shift, b, c, d)
+        r1 = _cubic_polish(m_ * math.cos(phi - 2.0 * math.pi / 3.0) - shift, b, c, d)
+        r2 = _cubic_polish(m_ * math.cos(phi - 2.0 * math.pi * 2 / 3.0) - shift, b, c, d)
+        return r0, r1, r2, 3
+    sq = math.sqrt(max(0.0, q * q / 4.0 + p * p * p / 27.0))
+    u = -0.5 * q + math.copysign(sq, -q)
+    u = math.copysign(abs(u) ** (1.0 / 3.0), u)
+    r0 = _cubic_polish((u - p / (3.0 * u) if u != 0.0 else 0.0) - shift, b, c, d)
+    return r0, 0.0, 0.0, 1
 
 
 @njit(cache=True, error_model="numpy")
@@ -278,6 +287,12 @@ def _rimrim(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
     the nearest point of the other rim, -1 for the farthest.
     """
     c, sn = _cs(t, back)
+    return _rimrim_cs(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+
+
+@njit(cache=True, error_model="numpy")
+def _rimrim_cs(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """:func:`_rimrim` at the rim angle of cosine ``c`` and sine ``sn``."""
     c2 = c * c - sn * sn
     sn2 = 2.0 * sn * c
     s = s0 + s1 * c + s2 * sn
@@ -308,21 +323,23 @@ def _rimrim_root(lo, hi, flo, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb
             hi = x
         dfdt = dfx * 2.0 / (1.0 + x * x)
         xn = x - fx / dfdt if dfdt != 0.0 else 0.5 * (lo + hi)
+        if abs(xn - x) < _ROOT_TOL:
+            # converged (tested before the bracket, as in _monotone_root)
+            return xn
         if not (min(lo, hi) < xn < max(lo, hi)):
             xn = 0.5 * (lo + hi)
-        if abs(xn - x) < _ROOT_TOL:
-            return xn
         x = xn
     return x
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _rimrim_gap(t, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
-    """|p - q| at the rim angle of ``t``: the rim point p and the nearest (farthest) point q of the other rim."""
-    c, sn = _cs(t, back)
+def _rimrim_gap(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
+    """|p - q| at the rim angle of cosine ``c`` and sine ``sn``: the rim point p and the nearest (farthest) point q of the other rim."""
     s = s0 + s1 * c + s2 * sn
     rho = math.sqrt(max(k0 + a1 * c + b1 * sn + a2 * (c * c - sn * sn) + b2 * 2.0 * sn * c, 0.0))
-    return math.hypot(s, rho - sig * rb)
+    # a bound for the scan's skips, so no need for hypot's care (a libm call, a fifth of a gap's time)
+    u = rho - sig * rb
+    return math.sqrt(s * s + u * u)
 
 
 @njit(cache=True, error_model="numpy")
@@ -388,13 +405,15 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, c
     scan = limit < 0.0
     if not scan:
         for k in range(n):
-            g[k] = _rimrim_gap(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+            c, sn = (-_C_GRID[k], -_S_GRID[k]) if back else (_C_GRID[k], _S_GRID[k])
+            g[k] = _rimrim_gap(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
             scan = scan or (k > 0 and 0.5 * (g[k - 1] + g[k]) - ra * half_step < cut)
     if not scan:
         return m
     fmax = 0.0
     for k in range(n):
-        f[k], df[k] = _rimrim(grid[k], back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
+        c, sn = (-_C_GRID[k], -_S_GRID[k]) if back else (_C_GRID[k], _S_GRID[k])
+        f[k], df[k] = _rimrim_cs(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
         fmax = max(fmax, abs(f[k]))
     # rims apart by more than ra times half a step vary smoothly over one interval
     limit = min(limit, ra * half_step)
@@ -590,7 +609,8 @@ def _rim_vs_axis(cr, e1, e2, rr, cx, dx, towards, coeffs, delta, da, ra, db, rb,
 def _rho_range(coeffs):
     """Bounds of ``sqrt(k0 + a1 cos x + b1 sin x + a2 cos 2x + b2 sin 2x)`` over x."""
     k0, a1, b1, a2, b2 = coeffs
-    amp = math.hypot(a1, b1) + math.hypot(a2, b2)
+    # a bound, so no need for hypot's care (a libm call)
+    amp = math.sqrt(a1 * a1 + b1 * b1) + math.sqrt(a2 * a2 + b2 * b2)
     return math.sqrt(max(0.0, k0 - amp)), math.sqrt(max(0.0, k0 + amp))
 
 
@@ -698,28 +718,38 @@ _S9 = np.sin(np.linspace(0.0, np.pi, 9))
 
 
 @njit(cache=True, error_model="numpy")
-def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
+def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw, start):
     """Minimise ``o`` on the lune edge ``cos th n + sin th m``, th in [0, pi].
 
     The edge is the half great circle perpendicular to ``axis`` on which
-    ``sign * w . other >= 0``.  Nine samples; from the lowest negative one,
-    Newton steps along the circle (strictly convex where o < 0), each step
-    kept only if it lowers ``o`` and stays on the edge, until a step is
-    below ``_ROOT_TOL`` or is taken in full where the quadratic model's gain
-    (Newton's decrement) is below ``_DECREMENT_REL`` of |o|: there the step
-    leaves an error of about its square, and a further one would not change ``o``.
+    ``sign * w . other >= 0``.  It starts from the point of the edge nearest
+    the unit ``start`` when ``o`` is negative there (the zero vector: no start),
+    else from the lowest negative of nine samples; then Newton steps along the
+    circle (strictly convex where o < 0), each step kept only if it lowers ``o``
+    and stays on the edge, until a step is below ``_ROOT_TOL`` or the quadratic
+    model's gain (Newton's decrement) is below ``_DECREMENT_REL`` of |o| or
+    below o's own rounding (``_O_ROUND_REL`` of the scene): that last step is
+    taken in full, whatever the rounding of ``o`` says, so the end is the root
+    of the derivative to the double, wherever the descent started.
     """
-    kb = -1
-    ob = 0.0
-    for k in range(9):
-        w = axpy(_C9[k], n, scale(m, _S9[k]))
+    scene = ra + rb + norm(delta)
+    o = 0.0
+    # in the edge's own basis (a rejection from the axis would leave the rounding of a start
+    # near the axis across the edge, where o changes fast)
+    w = unit(axpy(dot(start, n), n, scale(m, dot(start, m))))
+    if norm(w) > 0.0 and sign * dot(w, other) >= 0.0:
         o = _o(w, delta, da, ra, db, rb)
-        if o < ob:
-            ob, kb = o, k
-    if kb < 0:
-        return best, bw
-    w = axpy(_C9[kb], n, scale(m, _S9[kb]))
-    o = ob
+    if not o < 0.0:
+        kb = -1
+        o = 0.0
+        for k in range(9):
+            w = axpy(_C9[k], n, scale(m, _S9[k]))
+            sample = _o(w, delta, da, ra, db, rb)
+            if sample < o:
+                o, kb = sample, k
+        if kb < 0:
+            return best, bw
+        w = axpy(_C9[kb], n, scale(m, _S9[kb]))
     for _ in range(40):
         dw = cross(axis, w)
         g, pa, npa, pb, npb = _grad(w, delta, da, ra, db, rb)
@@ -730,9 +760,14 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
         if not d2 > 0.0:
             break
         xi = -d1 / d2
-        # the model gains next to nothing: this step, taken in full, is the last
-        last = 0.5 * d1 * d1 / d2 <= _DECREMENT_REL * abs(o)
-        full = xi
+        if 0.5 * d1 * d1 / d2 <= max(_DECREMENT_REL * abs(o), _O_ROUND_REL * scene):
+            # the model gains next to nothing, or less than o's rounding could show: this
+            # step, taken in full, is the last
+            wn = axpy(xi, dw, w)
+            wn = scale(wn, 1.0 / norm(wn))
+            if sign * dot(wn, other) >= 0.0:
+                w, o = wn, _o(wn, delta, da, ra, db, rb)
+            break
         on = math.inf
         wn = w
         for _ in range(20):
@@ -745,7 +780,7 @@ def _edge_descent(n, m, axis, other, sign, delta, da, ra, db, rb, best, bw):
         if not on <= o:
             break
         w, o = wn, on
-        if abs(xi) < _ROOT_TOL or (last and xi == full):
+        if abs(xi) < _ROOT_TOL:
             break
     if o < best:
         best, bw = o, w
@@ -915,6 +950,8 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     # edge (the one the interior descent left the lune through first), then inside again
     if nn > _PARALLEL_EPS and not overlap:
         a_first = True
+        # where the interior descent left the lune: the edge descents start from its nearest points
+        w = (0.0, 0.0, 0.0)
         if best < 0.0:
             best, bw, ok, p, q, fa, fb, w = _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, 1)
             if ok:
@@ -923,9 +960,9 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
             a_first = not (dot(w, db) < -_K_EPS and dot(w, da) <= _K_EPS)
         for edge in range(2):
             if (edge == 0) == a_first:
-                best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw)
+                best, bw = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw, w)
             else:
-                best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw)
+                best, bw = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw, w)
             ok, p, q, fa, fb = _certified(best, bw, ca, da, ra, cb, db, rb, scene)
             if ok or (contact_only and best < 0.0):
                 return -best, bw, p, q, fa, fb
