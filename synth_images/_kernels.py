@@ -732,6 +732,29 @@ def _image_spans(sh, r, w):
 
 
 @numba.njit(cache=True)
+def _draw_shape(trow, sh, r, w, tab, hint, nofac):
+    """Draw one shape into row ``r`` of ``trow``; returns the range ``(lo, hi)`` of columns it can touch (``hi < lo``: none).
+
+    ``nofac`` is an empty float64 array (:func:`_shape_run` records nothing).
+    """
+    if r < sh[ROW0] or r > sh[ROW1]:
+        return w, -1
+    ilo, ihi, dlo, dhi = _image_spans(sh, r, w)
+    if ihi < ilo:
+        return w, -1
+    if dhi >= dlo:
+        _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint, nofac, 0)
+        deep = trow[dlo : dhi + 1]  # a slice: the loop vectorises
+        keep = np.float32(1.0 - sh[OPA])
+        for x in range(deep.shape[0]):
+            deep[x] *= keep
+        _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint, nofac, 0)
+    else:
+        _shape_run(trow, sh, float(r), ilo, ihi, tab, hint, nofac, 0)
+    return ilo, ihi
+
+
+@numba.njit(cache=True)
 def _draw_row(trow, shapes, stripes, r, w, tab, hint, nofac):
     """Draw every shape (and its stripe, where ``stripes`` has one) into row ``r`` of ``trow``, in order.
 
@@ -743,30 +766,14 @@ def _draw_row(trow, shapes, stripes, r, w, tab, hint, nofac):
     hi_all = -1
     with_stripes = stripes.shape[0] == shapes.shape[0]
     for k in range(shapes.shape[0]):
-        sh = shapes[k]
-        if r >= sh[ROW0] and r <= sh[ROW1]:
-            ilo, ihi, dlo, dhi = _image_spans(sh, r, w)
-            if ihi >= ilo:
-                if ilo < lo_all:
-                    lo_all = ilo
-                if ihi > hi_all:
-                    hi_all = ihi
-                if dhi >= dlo:
-                    _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint, nofac, 0)
-                    deep = trow[dlo : dhi + 1]  # a slice: the loop vectorises
-                    keep = np.float32(1.0 - sh[OPA])
-                    for x in range(deep.shape[0]):
-                        deep[x] *= keep
-                    _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint, nofac, 0)
-                else:
-                    _shape_run(trow, sh, float(r), ilo, ihi, tab, hint, nofac, 0)
+        ilo, ihi = _draw_shape(trow, shapes[k], r, w, tab, hint, nofac)
+        lo_all = min(lo_all, ilo)
+        hi_all = max(hi_all, ihi)
         if with_stripes and stripes[k, S_PEAK] > 0.0:
             slo, shi = _stripe_run(trow, stripes[k], float(r), w)
             if shi >= slo:
-                if slo < lo_all:
-                    lo_all = slo
-                if shi > hi_all:
-                    hi_all = shi
+                lo_all = min(lo_all, slo)
+                hi_all = max(hi_all, shi)
     return lo_all, hi_all
 
 
@@ -822,14 +829,16 @@ def _stripe_run(trow, st, yrow, width):
 
 @numba.njit(cache=True)
 def layer_spans(shapes, w, h):
-    """Room for what drawing each of ``shapes`` does to a row, to be recorded and replayed by :func:`_layer_row`.
+    """Room for what drawing each of ``shapes`` does to a row, to be recorded and replayed by :func:`_replay_shape`.
 
     A shape multiplies the pixels of its band by ``1 - opacity c`` (float64,
     ``c`` its coverage) and those of its deep interior by ``1 - opacity``
     (float32).  Recorded on a row of ones, the band's factors replay bit for
-    bit the same drawing wherever the shape's coverage does not depend on
-    what was drawn before it: a shape drawn first, or a disk (whose coverage
-    uses no hint from the previous pixel).
+    bit the same drawing of every run of the band (the columns left of the
+    deep interior, those right of it) in which no pixel is black yet: a
+    run's coverage depends on what was drawn before it only through the
+    black pixels it skips (which also restart the limbs' shared ``Psi``
+    values and leave the arcs' hint as it was).
 
     Parameters
     ----------
@@ -840,15 +849,17 @@ def layer_spans(shapes, w, h):
     Returns
     -------
     tuple
-        ``shapes``; ``meta`` int64 (L, 3): first row, number of rows and
-        index of the first row in ``spans``; ``spans`` int64 (R, 5): ``ilo,
-        ihi, dlo, dhi`` (:func:`_image_spans`) and the offset of the row's
-        factors in ``factors`` (float64, unset until recorded: the band's
-        columns left to right, the deep interior left out); ``keep`` float32
-        (L,): ``1 - opacity``.
+        ``shapes``; ``meta`` int64 (L, 4): first row, number of rows, index
+        of the first row in ``spans``, and where the shape is drawn among
+        the others (:func:`render_view`'s ``head``; 0 here, set by the
+        caller); ``spans`` int64 (R, 5): ``ilo, ihi, dlo, dhi``
+        (:func:`_image_spans`) and the offset of the row's factors in
+        ``factors`` (float64, unset until recorded: the band's columns left
+        to right, the deep interior left out); ``keep`` float32 (L,): ``1 -
+        opacity``.
     """
     n = shapes.shape[0]
-    meta = np.zeros((n, 3), dtype=np.int64)
+    meta = np.zeros((n, 4), dtype=np.int64)
     keep = np.empty(n, dtype=np.float32)
     nrows = 0
     for k in range(n):
@@ -882,40 +893,61 @@ def _layer_rows(layers, h):
 
 
 @numba.njit(cache=True)
-def _layer_row(trow, ones, layers, record, r, tab, hint, lo_all, hi_all):
-    """Multiply row ``r`` of ``trow`` by the factors of :func:`layer_spans`, shape after shape.
+def _any_black(trow, lo, hi):
+    """Whether one of ``trow[lo:hi+1]`` is 0."""
+    for x in range(lo, hi + 1):
+        if trow[x] == 0.0:
+            return True
+    return False
 
-    With ``record``, each shape's factors are first recorded by drawing it
-    on ``ones`` (a row of ones, left so).  Widens ``(lo_all, hi_all)`` to the
-    columns touched and returns it.
+
+@numba.njit(cache=True)
+def _replay_run(trow, sh, yrow, lo, hi, factors, fbase, tab, hint):
+    """Multiply ``trow[lo:hi+1]`` by the recorded ``factors[fbase + x]``, or draw the run where a pixel of it is black."""
+    if _any_black(trow, lo, hi):
+        _shape_run(trow, sh, yrow, lo, hi, tab, hint, factors[:0], 0)
+    else:
+        for x in range(lo, hi + 1):
+            trow[x] *= factors[fbase + x]
+
+
+@numba.njit(cache=True)
+def _replay_shape(trow, ones, layers, k, record, r, tab, hint, lo_all, hi_all):
+    """Multiply row ``r`` of ``trow`` by shape ``k`` of :func:`layer_spans` as :func:`_draw_shape` would.
+
+    With ``record``, the shape's factors are first recorded by drawing it
+    on ``ones`` (a row of ones, left so).  Widens ``(lo_all, hi_all)`` to
+    the columns touched and returns it.
     """
     shapes, meta, spans, factors, keep = layers
-    for k in range(meta.shape[0]):
-        i = r - meta[k, 0]
-        if i < 0 or i >= meta[k, 1]:
-            continue
-        ilo, ihi, dlo, dhi, off = spans[meta[k, 2] + i]
-        if ihi < ilo:
-            continue
-        if ilo < lo_all:
-            lo_all = ilo
-        if ihi > hi_all:
-            hi_all = ihi
-        if dhi < dlo:
-            dlo = ihi + 1
-            dhi = ihi
-        right = off + dlo - ilo - dhi - 1  # factors[right + x] is column x of the run right of the deep interior
-        if record:
-            _shape_run(ones, shapes[k], float(r), ilo, dlo - 1, tab, hint, factors, off - ilo)
-            _shape_run(ones, shapes[k], float(r), dhi + 1, ihi, tab, hint, factors, right)
-            ones[ilo : ihi + 1] = 1.0
-        for x in range(ilo, dlo):
-            trow[x] *= factors[off + x - ilo]
-        kk = keep[k]
-        for x in range(dlo, dhi + 1):
-            trow[x] *= kk
-        for x in range(dhi + 1, ihi + 1):
-            trow[x] *= factors[right + x]
+    i = r - meta[k, 0]
+    if i < 0 or i >= meta[k, 1]:
+        return lo_all, hi_all
+    ilo, ihi, dlo, dhi, off = spans[meta[k, 2] + i]
+    if ihi < ilo:
+        return lo_all, hi_all
+    if dhi < dlo:
+        dlo = ihi + 1
+        dhi = ihi
+    right = off + dlo - ilo - dhi - 1  # factors[right + x] is column x of the run right of the deep interior
+    yrow = float(r)
+    if record:
+        _shape_run(ones, shapes[k], yrow, ilo, dlo - 1, tab, hint, factors, off - ilo)
+        _shape_run(ones, shapes[k], yrow, dhi + 1, ihi, tab, hint, factors, right)
+        ones[ilo : ihi + 1] = 1.0
+    _replay_run(trow, shapes[k], yrow, ilo, dlo - 1, factors, off - ilo, tab, hint)
+    kk = keep[k]
+    for x in range(dlo, dhi + 1):
+        trow[x] *= kk
+    _replay_run(trow, shapes[k], yrow, dhi + 1, ihi, factors, right, tab, hint)
+    return min(lo_all, ilo), max(hi_all, ihi)
+
+
+@numba.njit(cache=True)
+def _layer_row(trow, ones, layers, record, r, tab, hint, lo_all, hi_all):
+    """:func:`_replay_shape` of every shape of :func:`layer_spans`, in order."""
+    for k in range(layers[1].shape[0]):
+        lo_all, hi_all = _replay_shape(trow, ones, layers, k, record, r, tab, hint, lo_all, hi_all)
     return lo_all, hi_all
 
 
@@ -928,12 +960,13 @@ def render_view(out, head, shapes, tail, record, tab, zfield, src_rows, col_offs
     ----------
     out : ndarray (H, W)
     head : tuple
-        :func:`layer_spans` of the first shape drawn (or of none), replayed
-        before ``shapes``.
+        :func:`layer_spans` of the bodies replayed (or of none), each drawn
+        before the shape ``meta[k, 3]`` of ``shapes`` (after all of them for
+        ``K``).
     shapes : ndarray (K, NPARAM)
         The shapes drawn, in order.
     tail : tuple
-        :func:`layer_spans` of disks drawn after ``shapes`` (the dust).
+        :func:`layer_spans` of disks drawn after the bodies (the dust).
     record : ndarray bool (2,)
         Whether the factors of ``head`` and of ``tail`` are to be recorded
         (in this call's rows) before they are replayed.
@@ -955,18 +988,24 @@ def render_view(out, head, shapes, tail, record, tab, zfield, src_rows, col_offs
     trow = np.ones(w, dtype=np.float32)
     ones = np.ones(w, dtype=np.float32)
     hint = np.zeros(6)
-    none = np.zeros((0, NSTRIPE))
     nofac = np.zeros(0)
     in_head = _layer_rows(head, h)
     in_tail = _layer_rows(tail, h)
+    before = head[1][:, 3]
+    nhead = before.shape[0]
     for r in range(r0, h, step):
         lo_all = w
         hi_all = -1
-        if in_head[r]:  # (a call costs ~75 ns: skipped where it has nothing to do)
-            lo_all, hi_all = _layer_row(trow, ones, head, record[0], r, tab, hint, lo_all, hi_all)
-        lo, hi = _draw_row(trow, shapes, none, r, w, tab, hint, nofac)
-        lo_all = min(lo_all, lo)
-        hi_all = max(hi_all, hi)
+        j = 0
+        for k in range(shapes.shape[0] + 1):
+            while j < nhead and before[j] == k:
+                if in_head[r]:  # (a call costs ~75 ns: skipped where it has nothing to do)
+                    lo_all, hi_all = _replay_shape(trow, ones, head, j, record[0], r, tab, hint, lo_all, hi_all)
+                j += 1
+            if k < shapes.shape[0]:
+                lo, hi = _draw_shape(trow, shapes[k], r, w, tab, hint, nofac)
+                lo_all = min(lo_all, lo)
+                hi_all = max(hi_all, hi)
         if in_tail[r]:
             lo_all, hi_all = _layer_row(trow, ones, tail, record[1], r, tab, hint, lo_all, hi_all)
         _output_row(out[r], trow, zfield[src_rows[r]], col_offs[r], flips[r], vu, vv[r], black, s0, read_var, gain, max_dn)

@@ -200,43 +200,50 @@ class _Layers:
 
 
 _NO_LAYERS = _Layers(
-    (np.zeros((0, K.NPARAM)), np.zeros((0, 3), np.int64), np.zeros((0, 5), np.int64), np.zeros(0), np.zeros(0, np.float32)),
+    (np.zeros((0, K.NPARAM)), np.zeros((0, 4), np.int64), np.zeros((0, 5), np.int64), np.zeros(0), np.zeros(0, np.float32)),
     recorded=True,
 )
 
 
 @functools.lru_cache(maxsize=16)
-def _layers(key: bytes, size: tuple[int, int]) -> _Layers:
-    """The :class:`_Layers` of the shapes whose parameters are the bytes ``key`` (a pure function of the key once
-    recorded: the first render that uses it records it)."""
+def _layers(key: bytes, size: tuple[int, int], before: tuple[int, ...]) -> _Layers:
+    """The :class:`_Layers` of the shapes whose parameters are the bytes ``key``, shape ``k`` drawn before the live
+    shape ``before[k]`` (a pure function of the key once recorded: the first render that uses it records it)."""
     if not key:
         return _NO_LAYERS
     w, h = size
-    return _Layers(K.layer_spans(np.frombuffer(key).reshape(-1, K.NPARAM).copy(), w, h))
+    arrays = K.layer_spans(np.frombuffer(key).reshape(-1, K.NPARAM).copy(), w, h)
+    arrays[1][:, 3] = before
+    return _Layers(arrays)
 
 
-#: The first-drawn shapes of the last frames (keys of :func:`_layers`): a shape seen again is replayed.
+#: The bodies drawn in the last frames (keys of their parameters and image size): a body seen again is replayed.
 _RECENT_HEADS: dict[tuple[bytes, tuple[int, int]], None] = {}
 _RECENT_LOCK = threading.Lock()
+_RECENT_MAX = 32  # the bodies of both views of the last frames
 
 
 def _split_head(shapes: np.ndarray, size: tuple[int, int]):
-    """``(head, rest)``: the first shape as :func:`_layers` when the last frames drew it too, else none.
+    """``(head, live)``: the bodies the last frames drew too, as :func:`_layers` in their places among the others, and
+    the others.
 
-    A shape drawn first covers a row of ones, so replaying its factors is
-    the same drawing bit for bit; a part that moves from frame to frame is
-    never seen twice and costs nothing to look for.
+    Replayed, a body's recorded factors draw it bit for bit as drawing it
+    would, run by run, where no pixel of the run is black yet (the kernel
+    draws the other runs); a part that moves from frame to frame is never
+    seen twice and costs nothing to look for.
     """
-    if len(shapes) == 0:
-        return _NO_LAYERS, shapes
-    key = (shapes[0].tobytes(), size)
+    keys = [(row.tobytes(), size) for row in shapes]
     with _RECENT_LOCK:
-        if key in _RECENT_HEADS:
-            return _layers(*key), shapes[1:]
-        _RECENT_HEADS[key] = None
-        while len(_RECENT_HEADS) > 8:
+        still = np.array([key in _RECENT_HEADS for key in keys], dtype=bool)
+        for key in keys:
+            _RECENT_HEADS.pop(key, None)
+            _RECENT_HEADS[key] = None
+        while len(_RECENT_HEADS) > _RECENT_MAX:
             del _RECENT_HEADS[next(iter(_RECENT_HEADS))]
-    return _NO_LAYERS, shapes
+    if not still.any():
+        return _NO_LAYERS, shapes
+    before = tuple(int(n) for n in np.cumsum(~still)[still])
+    return _layers(shapes[still].tobytes(), size, before), shapes[~still]
 
 
 #: The metal bodies, which show a specular stripe (the platform, a plate seen edge-on, does not).
@@ -410,7 +417,7 @@ def render_pair(scene: Scene, rng) -> RenderedPair:
         else:
             outlines, shapes, dust = _view_shapes(scene, camera)
             head, shapes = _split_head(shapes, cam.image_size_px)
-            tail = _layers(dust.tobytes(), cam.image_size_px)
+            tail = _layers(dust.tobytes(), cam.image_size_px, (0,) * len(dust))
             layers += [head, tail]
             kernel = K.render_view
             record = np.array([not head.recorded, not tail.recorded])

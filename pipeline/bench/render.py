@@ -25,7 +25,8 @@ def add_arguments(parser) -> None:
         action="append",
         help="scenario file(s) to time (repeatable; default: data/scenarios/clean.toml and noisy-defocus.toml)",
     )
-    parser.add_argument("--frame", type=int, default=None, help="frame of each scenario to render (default: the middle one)")
+    parser.add_argument("--frame", type=int, default=None,
+                        help="first frame of each scenario to render, then the next ones (default: the middle one)")
     parser.add_argument("--repeat", type=int, default=30, help="timed repetitions of each measurement (default 30)")
     parser.add_argument("--disk-frames", type=int, default=20,
                         help="frame pairs of the to-disk rows (default 20; 0 skips them)")
@@ -61,9 +62,13 @@ def run(args) -> int:
         k = sc.run.n_frames // 2 if args.frame is None else args.frame
         if not 0 <= k < sc.run.n_frames:
             raise ValueError(f"--frame: expected 0..{sc.run.n_frames - 1} for {path}, got {k}")
-        scene, _ = sc.scene(k)
+        # the frames from k on, each after the one before it (the warm-up renders frame k - 1), as a recording or the
+        # servo loop renders them: the renderer replays only the bodies that did not move since the last frame
+        n = sc.run.n_frames
+        scenes = iter([sc.scene((k - 1 + i) % n)[0] for i in range(args.repeat + 1)])
         rng = np.random.default_rng(0)
-        ours = _times(lambda scene=scene, rng=rng: render_pair(scene, rng), args.repeat)
+        ours = _times(lambda scenes=scenes, rng=rng: render_pair(next(scenes), rng), args.repeat)
+        scene, _ = sc.scene(k)
         pair = render_pair(scene, rng)
         sigma = max(scene.optics.sigma0_px, 0.5)
         noise = [np.empty(img.shape, np.float32) for img in (pair.image_i, pair.image_j)]
@@ -75,12 +80,14 @@ def run(args) -> int:
 
         theirs = _times(peer, args.repeat)
         w, h = sc.run.image_size_px
-        rows.append([f"{sc.run.name} frame {k} ({w}x{h}, {scene.sensor.bit_depth}-bit)", np.min(ours), np.median(ours),
+        last = (k + args.repeat - 1) % n
+        rows.append([f"{sc.run.name} frames {k}-{last} ({w}x{h}, {scene.sensor.bit_depth}-bit)", np.min(ours), np.median(ours),
                      np.median(theirs), np.median(ours) / np.median(theirs), f"<= {target_ms:.3g}",
                      "met" if np.median(ours) <= target_ms else "NOT MET"])
     print(
-        f"render_pair of both views (two threads) vs, over both full frames, cv2.GaussianBlur (sigma = sigma0) + cv2.randn "
-        f"(float32); {args.repeat} runs each, ms. The machine's 2 cores may be shared: the minimum shows the unloaded cost."
+        f"render_pair of both views (two threads), {args.repeat} consecutive frames, vs, over both full frames of the first, "
+        f"cv2.GaussianBlur (sigma = sigma0) + cv2.randn (float32); ms. The machine's 2 cores may be shared: the minimum "
+        f"shows the unloaded cost."
     )
     print_table(
         "renderer: one frame pair",

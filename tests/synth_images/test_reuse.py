@@ -104,3 +104,47 @@ def test_inner_columns_are_pixels_coverage_at_finds_covered_without_the_arcs(nam
                             found += 1
     if name == "paper-sim":
         assert found > 1000  # its b, seen obliquely, has a wide end ellipse
+
+
+@pytest.mark.parametrize("name", ["noisy-defocus", "paper-sim"])
+def test_a_frame_drawn_again_replays_every_body_as_drawing_it_draws(name):
+    # the same frame three times: drawn, then every body recorded and replayed in its place among the others (each run
+    # of a body that covers black pixels of those before it drawn instead), against drawing every shape
+    sc = load_scenario(DATA / f"{name}.toml")
+    R._RECENT_HEADS.clear()
+    scene, _ = sc.scene(sc.run.n_frames // 3)
+    _, bodies, _ = R._view_shapes(scene, "i")
+    for k in range(3):
+        assert len(R._split_head(bodies, scene.calibration.cameras["i"].image_size_px)[1]) == (len(bodies) if k == 0 else 0)
+    R._RECENT_HEADS.clear()
+    for k in range(3):
+        pair = render_pair(scene, np.random.default_rng(k))
+        rng = np.random.default_rng(k)
+        for camera in R.CAMERAS:
+            assert pair.image(camera).tobytes() == _live_view(scene, camera, rng).tobytes(), (name, k, camera)
+
+
+def test_a_replayed_run_with_black_pixels_is_drawn():
+    # every body of a view replayed on rows that are partly black (random zeros in its band), against drawing it there:
+    # a black pixel is skipped by the drawing, which changes the hint and the limbs' shared Psi values after it
+    sc = load_scenario(DATA / "noisy-defocus.toml")
+    scene, _ = sc.scene(40)
+    _, bodies, _ = R._view_shapes(scene, "j")
+    w, h = scene.calibration.cameras["j"].image_size_px
+    layers = K.layer_spans(bodies, w, h)
+    nofac = np.zeros(0)
+    hint = np.zeros(6)
+    rng = np.random.default_rng(7)
+    black_runs = 0
+    for k in range(len(bodies)):
+        for r in range(max(int(bodies[k, K.ROW0]), 0), min(int(bodies[k, K.ROW1]), h - 1) + 1, 5):
+            ones = np.ones(w, np.float32)
+            row = rng.uniform(0.2, 1.0, w).astype(np.float32)
+            row[rng.integers(0, w, 40)] = 0.0
+            drawn, replayed = row.copy(), row.copy()
+            lo, hi = K._draw_shape(drawn, bodies[k], r, w, R._TABLES, hint, nofac)
+            assert K._replay_shape(replayed, ones, layers, k, True, r, R._TABLES, hint, w, -1) == (lo, hi), (k, r)
+            assert drawn.tobytes() == replayed.tobytes(), (k, r)
+            assert np.all(ones == 1.0)
+            black_runs += hi >= lo and not np.all(row[max(lo, 0) : hi + 1] != 0.0)
+    assert black_runs > 100
