@@ -326,7 +326,7 @@ def _sigma_at(sh, lam):
     return math.sqrt(sh[SIG0] * sh[SIG0] + dep * dep)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def coverage_at(sh, x, y, tab, hint):
     """Coverage (0..1, before opacity) of pixel centre (x, y) by one shape, blurred and pixel-integrated.
 
@@ -619,6 +619,12 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint, fac, fbase):
     those deep in an end ellipse (:func:`_inner_columns`), which it would
     find covered.  Pixels already black are skipped: drawing the large occluders first
     (platform, gripper) saves the work behind them.
+
+    :func:`coverage_at` is inlined here (its one call site in the kernels):
+    called per pixel it cost a quarter of the kernels' time, its 27 words of
+    arguments and the shape's parameters reloaded for every pixel.  Callers
+    pass ``fbase`` as an int64 (``np.int64(0)`` where nothing is recorded),
+    never as a literal, which numba would compile as a second ``_shape_run``.
     """
     tx, ty, nx, ny, px, py, lam, mu = _axis_frame(sh, float(x0), yrow)
     length = sh[LEN]
@@ -743,14 +749,14 @@ def _draw_shape(trow, sh, r, w, tab, hint, nofac):
     if ihi < ilo:
         return w, -1
     if dhi >= dlo:
-        _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint, nofac, 0)
+        _shape_run(trow, sh, float(r), ilo, dlo - 1, tab, hint, nofac, np.int64(0))
         deep = trow[dlo : dhi + 1]  # a slice: the loop vectorises
         keep = np.float32(1.0 - sh[OPA])
         for x in range(deep.shape[0]):
             deep[x] *= keep
-        _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint, nofac, 0)
+        _shape_run(trow, sh, float(r), dhi + 1, ihi, tab, hint, nofac, np.int64(0))
     else:
-        _shape_run(trow, sh, float(r), ilo, ihi, tab, hint, nofac, 0)
+        _shape_run(trow, sh, float(r), ilo, ihi, tab, hint, nofac, np.int64(0))
     return ilo, ihi
 
 
@@ -905,7 +911,7 @@ def _any_black(trow, lo, hi):
 def _replay_run(trow, sh, yrow, lo, hi, factors, fbase, tab, hint):
     """Multiply ``trow[lo:hi+1]`` by the recorded ``factors[fbase + x]``, or draw the run where a pixel of it is black."""
     if _any_black(trow, lo, hi):
-        _shape_run(trow, sh, yrow, lo, hi, tab, hint, factors[:0], 0)
+        _shape_run(trow, sh, yrow, lo, hi, tab, hint, factors[:0], np.int64(0))
     else:
         for x in range(lo, hi + 1):
             trow[x] *= factors[fbase + x]
