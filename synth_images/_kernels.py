@@ -326,7 +326,7 @@ def _sigma_at(sh, lam):
     return math.sqrt(sh[SIG0] * sh[SIG0] + dep * dep)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def coverage_at(sh, x, y, tab, hint):
     """Coverage (0..1, before opacity) of pixel centre (x, y) by one shape, blurred and pixel-integrated.
 
@@ -620,11 +620,9 @@ def _shape_run(trow, sh, yrow, x0, x1, tab, hint, fac, fbase):
     find covered.  Pixels already black are skipped: drawing the large occluders first
     (platform, gripper) saves the work behind them.
 
-    :func:`coverage_at` is inlined here (its one call site in the kernels):
-    called per pixel it cost a quarter of the kernels' time, its 27 words of
-    arguments and the shape's parameters reloaded for every pixel.  Callers
-    pass ``fbase`` as an int64 (``np.int64(0)`` where nothing is recorded),
-    never as a literal, which numba would compile as a second ``_shape_run``.
+    Callers pass ``fbase`` as an int64 (``np.int64(0)`` where nothing is
+    recorded), never as a literal, which numba would compile as a second
+    ``_shape_run``.
     """
     tx, ty, nx, ny, px, py, lam, mu = _axis_frame(sh, float(x0), yrow)
     length = sh[LEN]
