@@ -58,33 +58,26 @@ measures both, and what would reach the target: docs/speed.md).
 from __future__ import annotations
 
 import datetime as _dt
-import functools
 import importlib.metadata
 import json
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
-import foxglove
 import numpy as np
 import orjson
-from foxglove.channels import (
-    CompressedImageChannel,
-    FrameTransformsChannel,
-    ImageAnnotationsChannel,
-    RawImageChannel,
-    SceneUpdateChannel,
-)
-from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+import zstandard
 from foxglove.messages import CompressedImage, RawImage
 
 import pipeline
 from microservo.errors import RunInterrupted
 from pipeline.log._images import EncodedImage, pixels_of
 from pipeline.log._layout import LAYOUT_NAME, foxglove_layout
+from pipeline.log._mcap import Chunk, McapFile
 from pipeline.log._scene import frame_transforms, image_annotations, scene_update, timestamp
 from pipeline.log._topics import DERIVED_TOPICS, IMAGE_TOPICS, TOPICS
 from pipeline.loop import Step
@@ -94,6 +87,8 @@ __all__ = ["RunWriter", "DEFAULT_COMPRESSION_LEVEL", "METADATA_NAME", "UNIX_TIME
 
 #: zstd level of the chunks (see the module docstring for the trade-off).
 DEFAULT_COMPRESSION_LEVEL = 1
+#: zstd's highest level.
+MAX_COMPRESSION_LEVEL = 22
 #: Name of the run's metadata record.
 METADATA_NAME = "microservo"
 #: A first ``t_ns`` at or after this (2001-09-09T01:46:40Z in Unix ns) is taken as a Unix time: time base 0.
@@ -147,10 +142,10 @@ class RunWriter:
         default: the wall clock now, or 0 for a source already in Unix time.
         A re-run passes its source's, so both logs share one clock.
     compression_level : int
-        zstd level, >= 1; 0 writes the chunks uncompressed.  A chunk per step
-        (crash safety) costs ~100 µs with zstd and ~20 µs without, which
-        matters for logs without images (``servo --geometry-only``), whose
-        small messages compress little anyway.
+        zstd level of the chunks, 1 to 22; 0 writes them uncompressed.  A
+        chunk per step (crash safety) costs more with zstd than without,
+        which matters for logs without images (``servo --geometry-only``),
+        whose small messages compress little anyway.
 
     Examples
     --------
@@ -171,8 +166,9 @@ class RunWriter:
         compression_level: int = DEFAULT_COMPRESSION_LEVEL,
         time_base_ns: int | None = None,
     ):
-        if not (isinstance(compression_level, int) and compression_level >= 0):
-            raise ValueError(f"compression_level: expected an integer >= 0 (0: uncompressed), got {compression_level!r}")
+        if not (isinstance(compression_level, int) and 0 <= compression_level <= MAX_COMPRESSION_LEVEL):
+            raise ValueError(f"compression_level: expected an integer from 0 (uncompressed) to {MAX_COMPRESSION_LEVEL} "
+                             f"(zstd's highest), got {compression_level!r}")
         if time_base_ns is not None and not (isinstance(time_base_ns, int) and time_base_ns >= 0):
             raise ValueError(f"time_base_ns: expected an integer >= 0 (Unix ns), got {time_base_ns!r}")
         self.path = Path(path)
@@ -186,26 +182,26 @@ class RunWriter:
             "created_utc": _dt.datetime.fromtimestamp(created_ns / 1e9, _dt.UTC).isoformat(timespec="seconds"),
             **{f"version.{k}": v for k, v in versions().items()},
         }
-        self._context = foxglove.Context()
-        if compression_level == 0:
-            options = MCAPWriteOptions(compression=None)
-        else:
-            options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=compression_level)
-        self._mcap = foxglove.open_mcap(self.path, allow_overwrite=overwrite, context=self._context, writer_options=options)
-        self._loggers: dict[str, Callable[[object, int], None]] = {}
+        self._level = compression_level
+        self._compressor = self._new_compressor()  # the small messages' (the caller's thread)
+        self._cameras: dict[str, tuple[ThreadPoolExecutor, zstandard.ZstdCompressor | None]] = {}  # image topic -> its worker
+        self._channels: dict[str, int] = {}
         self._image_kinds: dict[str, str] = {}
         self._last_t_ns: int | None = None
         self._closing = False
+        self._writing = False  # inside write_step: a signal waits for the step to be written
+        self._signal: int | None = None
         self._saved_handlers: dict[int, object] = {}
         self._calibration = calibration
         self._metadata = {name: dict(fields) for name, fields in (metadata or {}).items()}
         self._wall_start_ns = created_ns
         #: Log time of ``t_ns = 0``; None until the first step (or :meth:`close`) decides it.
         self.time_base_ns: int | None = time_base_ns
+        self._mcap = McapFile(self.path, overwrite=overwrite, library=f"microservo {pipeline.__version__}")
         attachments = {LAYOUT_NAME: foxglove_layout(), **(attachments or {})}
         for name, data in attachments.items():
-            media_type = _MEDIA_TYPES.get(Path(name).suffix, "application/octet-stream")
-            self._mcap.attach(log_time=0, create_time=0, name=name, media_type=media_type, data=bytes(data))
+            self._mcap.attach(name, _MEDIA_TYPES.get(Path(name).suffix, "application/octet-stream"), bytes(data))
+        self._mcap.flush()
 
     # -- context manager and signals ------------------------------------------------
 
@@ -224,30 +220,46 @@ class RunWriter:
             self._saved_handlers.clear()
 
     def _on_signal(self, signum, frame) -> None:
-        if not self._closing:
-            raise RunInterrupted(signum)
+        if self._closing:
+            return
+        if self._writing:
+            self._signal = signum  # raised once the step is written: the file never holds half a record
+            return
+        raise RunInterrupted(signum)
 
     def close(self) -> None:
         """Write the summary and footer and close the file (idempotent)."""
         if self._closing:
             return
         self._closing = True
-        if self._last_t_ns is None:
-            self._write_metadata(self._wall_start_ns if self.time_base_ns is None else self.time_base_ns)
-        self._mcap.close()
+        try:
+            for worker, _ in self._cameras.values():
+                worker.shutdown()
+            if self._last_t_ns is None:
+                self._write_metadata(self._wall_start_ns if self.time_base_ns is None else self.time_base_ns)
+        finally:
+            self._mcap.close()
 
     def _write_metadata(self, time_base_ns: int) -> None:
         self.time_base_ns = time_base_ns
-        self._mcap.write_metadata(METADATA_NAME, {**self._record, "time_base_ns": str(time_base_ns)})
+        self._mcap.add_metadata(METADATA_NAME, {**self._record, "time_base_ns": str(time_base_ns)})
         for name, fields in self._metadata.items():
-            self._mcap.write_metadata(name, fields)
+            self._mcap.add_metadata(name, fields)
+
+    def _new_compressor(self) -> zstandard.ZstdCompressor | None:
+        return zstandard.ZstdCompressor(level=self._level) if self._level else None
 
     # -- writing ----------------------------------------------------------------------
 
     def write_step(self, step: Step) -> None:
         """Log every message of ``step`` at ``log_time = time_base_ns + step.t_ns``, draw the overlays and the scene, flush.
 
-        The first step also writes the metadata record and the frame transforms ``/tf``.
+        The first step also writes the metadata record and the frame transforms
+        ``/tf``.  The small messages form one chunk, each image one more,
+        compressed on its camera's worker thread while the small chunk is
+        compressed and written; the chunks are written in that order and
+        flushed before this returns.  SIGINT / SIGTERM arriving meanwhile
+        raise :class:`~microservo.errors.RunInterrupted` once the step is written.
 
         Raises
         ------
@@ -275,21 +287,48 @@ class RunWriter:
         log_time = base + t_ns
         if log_time >= 2**64:
             raise ValueError(f"step.t_ns: {t_ns} ns after the time base {base} ns is past MCAP's 64-bit log time")
-        small = _small_messages(step, base)  # checks the step before anything is written
-        if first:
-            self._write_metadata(base)
-            transforms = frame_transforms(self._calibration, log_time)
-            if transforms is not None:
-                small.insert(0, ("/tf", transforms))
-        for topic, message in small:
-            self._log(topic, message, log_time)
-        self._mcap.flush()
-        images = [(t, m) for t, m in step.messages.items() if t in IMAGE_TOPICS]
-        for topic, image in images:
-            self._log(topic, self._image(topic, image, log_time), log_time)
-        if images:
+        # the step is checked before anything is written
+        small = _small_messages(step, base)
+        images = [(t, self._image(t, m, log_time)) for t, m in step.messages.items() if t in IMAGE_TOPICS]
+        self._writing = True
+        try:
+            if first:
+                self._write_metadata(base)
+                transforms = frame_transforms(self._calibration, log_time)
+                if transforms is not None:
+                    small.insert(0, ("/tf", transforms))
+            chunk = self._chunk(small, log_time)
+            compressing: list[Future[Chunk]] = []
+            for topic, image in images:
+                worker, compressor = self._camera(topic)
+                compressing.append(worker.submit(self._chunk([(topic, image)], log_time).compress, compressor))
+            if chunk:
+                self._mcap.write_chunk(chunk.compress(self._compressor))
+            for chunk in compressing:
+                self._mcap.write_chunk(chunk.result())
             self._mcap.flush()
-        self._last_t_ns = t_ns
+            self._last_t_ns = t_ns
+        finally:
+            self._writing = False
+            signum, self._signal = self._signal, None
+            if signum is not None:
+                raise RunInterrupted(signum)
+
+    def _camera(self, topic: str) -> tuple[ThreadPoolExecutor, zstandard.ZstdCompressor | None]:
+        """The image topic's worker thread and its compressor, started at its first image."""
+        if topic not in self._cameras:
+            self._cameras[topic] = (ThreadPoolExecutor(1, thread_name_prefix=f"log-{topic}"), self._new_compressor())
+        return self._cameras[topic]
+
+    def _chunk(self, messages: list[tuple[str, object]], log_time_ns: int) -> Chunk:
+        """A chunk of the messages, each encoded on its topic's channel (registered at its first message)."""
+        chunk = Chunk()
+        for topic, message in messages:
+            channel = self._channels.get(topic)
+            if channel is None:
+                channel = self._channels[topic] = self._mcap.channel(topic, *_schema(topic, message))
+            self._mcap.add(chunk, channel, log_time_ns, _payload(message))
+        return chunk
 
     def _image(self, topic: str, image, log_time_ns: int):
         """``foxglove.CompressedImage`` of an :class:`EncodedImage` (its own bytes), ``RawImage`` of an array.
@@ -306,17 +345,6 @@ class RunWriter:
             _, png = cv2.imencode(".png", _raw_pixels(topic, image))
             image = EncodedImage(image, png.tobytes())
         return CompressedImage(timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", data=image.data, format=image.format)
-
-    def _log(self, topic: str, message, log_time_ns: int) -> None:
-        log = self._loggers.get(topic)
-        if log is None:
-            compressed = self._image_kinds.get(topic) == "compressed"
-            channel = _channel(topic, self._context, compressed=compressed)
-            # a JSON channel's bytes go straight to the SDK's channel (foxglove.Channel.log only dispatches on the type)
-            log = self._loggers[topic] = (
-                functools.partial(_log_json, channel.base.log) if isinstance(channel, foxglove.Channel) else _log_typed(channel)
-            )
-        log(message, log_time_ns)
 
 
 # -- what a step's messages become (also the payloads ``microservo bench log`` times) --------
@@ -346,19 +374,25 @@ def _small_messages(step: Step, time_base_ns: int = 0) -> list[tuple[str, object
     return [(topic, small[topic]) for topic in TOPICS if topic in small]
 
 
-def _log_json(base_log, message: Record, log_time_ns: int) -> None:
-    base_log(_payload(message), log_time_ns, None)
-
-
-def _log_typed(channel):
-    """``log(message, log_time_ns)`` of a typed channel (images, overlays, scene, transforms)."""
-    return lambda message, log_time_ns: channel.log(message, log_time=log_time_ns)
-
-
-def _payload(message):
-    """What a channel logs: a record's JSON bytes, any other message (a Foxglove protobuf) itself."""
+def _payload(message) -> bytes:
+    """A message's bytes: a record's JSON, a Foxglove message's protobuf encoding."""
     # records hold finite numbers only (checked when built), so orjson's NaN -> null never happens
-    return orjson.dumps(message.to_json()) if isinstance(message, Record) else message
+    return orjson.dumps(message.to_json()) if isinstance(message, Record) else message.encode()
+
+
+def _schema(topic: str, message) -> tuple[str, str, str, bytes]:
+    """The message encoding and the schema (name, encoding, data) of a topic's channel, from its first message.
+
+    A JSON topic's schema is its record's JSON Schema, named by its title and
+    serialised as foxglove-sdk serialises a channel's JSON Schema
+    (``json.dumps``); a Foxglove message's is its type's protobuf descriptor set.
+    """
+    record = TOPICS[topic].record
+    if record is not None:
+        schema = record.json_schema()
+        return "json", schema["title"], "jsonschema", json.dumps(schema).encode()
+    definition = type(message).get_schema()
+    return "protobuf", definition.name, definition.encoding, definition.data
 
 
 def _raw_pixels(topic: str, pixels) -> np.ndarray:
@@ -376,15 +410,3 @@ def _raw_image(topic: str, pixels, log_time_ns: int) -> RawImage:
         timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", width=width, height=height,
         encoding=_IMAGE_ENCODINGS[pixels.dtype], step=width * pixels.itemsize, data=data,
     )
-
-
-def _channel(topic: str, context: foxglove.Context, *, compressed: bool = False):
-    """The channel of ``topic`` (an image topic: of ``foxglove.CompressedImage`` when ``compressed``)."""
-    t = TOPICS[topic]
-    if t.record is not None:
-        return foxglove.Channel(topic, schema=t.record.json_schema(), message_encoding="json", context=context)
-    if compressed:
-        return CompressedImageChannel(topic, context=context)
-    typed = {"foxglove.RawImage": RawImageChannel, "foxglove.ImageAnnotations": ImageAnnotationsChannel,
-             "foxglove.SceneUpdate": SceneUpdateChannel, "foxglove.FrameTransforms": FrameTransformsChannel}
-    return typed[t.schema_name](topic, context=context)

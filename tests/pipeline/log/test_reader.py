@@ -69,7 +69,7 @@ def test_salvage_keeps_every_complete_chunk_at_any_cut(full_log, tmp_path):
         assert complete[-1][0] <= run.salvage.stopped_at <= cut
         # the steps read are the first ones written, each message as written
         read = list(run.steps(["/collision", "/truth"]))
-        assert len(read) >= len(complete) // 2
+        assert len(read) >= len(complete) // 3  # a step: its small messages' chunk, then a chunk per image
         for got, written in zip(read, steps):
             assert got.messages["/truth"] == written.messages["/truth"]
 
@@ -96,15 +96,15 @@ def test_damaged_chunk_is_skipped_and_the_rest_salvaged(full_log, tmp_path):
     path, steps = full_log
     data = bytearray(path.read_bytes())
     chunks = _chunk_ends(path)
-    data[(chunks[3][0] + chunks[3][1]) // 2] ^= 0xFF  # a bit error in the middle of step 1's image chunk
-    data = data[: chunks[5][1]]  # and no footer: three steps' chunks
+    data[(chunks[4][0] + chunks[4][1]) // 2] ^= 0xFF  # a bit error in the middle of step 1's image of camera i
+    data = data[: chunks[8][1]]  # and no footer: three steps' chunks
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     run = open_run(bad)
-    assert run.salvage.messages == sum(n for k, (_, _, n) in enumerate(chunks[:6]) if k != 3)
-    assert run.salvage.chunks == 5 and run.salvage.stopped_at == chunks[5][1]
+    assert run.salvage.messages == sum(n for k, (_, _, n) in enumerate(chunks[:9]) if k != 4)
+    assert run.salvage.chunks == 8 and run.salvage.stopped_at == chunks[8][1]
     (problem,) = run.problems
-    assert f"bad.mcap: chunk record at byte {chunks[3][0]} is damaged and was skipped: crc validation failed" in problem
+    assert f"bad.mcap: chunk record at byte {chunks[4][0]} is damaged and was skipped: crc validation failed" in problem
     read = list(run.steps(["/truth", "/cam_i/image"]))
     assert [sorted(s.messages) for s in read] == [["/cam_i/image", "/truth"], ["/truth"], ["/cam_i/image", "/truth"]]
     np.testing.assert_array_equal(read[2].messages["/cam_i/image"], steps[2].messages["/cam_i/image"])
@@ -114,11 +114,12 @@ def test_a_channel_defined_in_a_damaged_chunk_is_named(full_log, tmp_path):
     path, _ = full_log
     data = bytearray(path.read_bytes())
     chunks = _chunk_ends(path)
-    data[(chunks[1][0] + chunks[1][1]) // 2] ^= 0xFF  # step 0's images: where the image channels are defined
+    for k in (1, 2):  # step 0's images, a chunk each: where the image channels are defined
+        data[(chunks[k][0] + chunks[k][1]) // 2] ^= 0xFF
     bad = tmp_path / "bad.mcap"
-    bad.write_bytes(bytes(data[: chunks[5][1]]))
+    bad.write_bytes(bytes(data[: chunks[5][1]]))  # and step 1's
     run = open_run(bad)
-    assert "/cam_i/image" not in run.topics and "/truth" in run.topics
+    assert "/cam_i/image" not in run.topics and "/cam_j/image" not in run.topics and "/truth" in run.topics
     assert sum("messages on channel" in p and "its definition was in a damaged record" in p for p in run.problems) == 2
 
 
@@ -183,7 +184,7 @@ def test_a_bad_message_is_skipped_and_reported_the_rest_kept(tmp_path):
 def test_damaged_chunk_in_a_complete_file_is_reported_and_read_past(full_log, tmp_path):
     path, steps = full_log
     data = bytearray(path.read_bytes())
-    start, end, _ = _chunk_ends(path)[2]  # step 1's small messages
+    start, end, _ = _chunk_ends(path)[3]  # step 1's small messages
     data[(start + end) // 2] ^= 0xFF  # the footer and summary stay intact
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(bytes(data))

@@ -48,13 +48,13 @@ def test_a_damaged_chunk_is_skipped_and_named(full_log, tmp_path):
     data = bytearray(path.read_bytes())
     with open(path, "rb") as f:
         chunks = SeekingReader(f).get_summary().chunk_indexes
-    middle = chunks[3].chunk_start_offset + chunks[3].chunk_length // 2  # step 1's image chunk
+    middle = chunks[4].chunk_start_offset + chunks[4].chunk_length // 2  # step 1's image of camera i
     data[middle] ^= 0xFF
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     result = recover(bad, tmp_path / "fixed.mcap")
     (problem,) = result.damaged
-    assert f"chunk record at byte {chunks[3].chunk_start_offset} is damaged and was skipped" in problem
+    assert f"chunk record at byte {chunks[4].chunk_start_offset} is damaged and was skipped" in problem
     run = open_run(tmp_path / "fixed.mcap")
     assert run.salvage is None
     images = [m.t_ns for m in run.messages(["/cam_i/image"])]

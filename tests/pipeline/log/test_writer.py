@@ -106,7 +106,7 @@ def test_images_and_small_messages_are_in_separate_chunks(full_log):
     image_ids = {c.id for c in summary.channels.values() if c.topic.endswith("/image")}
     kinds = [set(ci.message_index_offsets) <= image_ids or not (set(ci.message_index_offsets) & image_ids) for ci in summary.chunk_indexes]
     assert all(kinds)
-    assert len(summary.chunk_indexes) == 2 * len(steps)  # one small chunk and one image chunk per step
+    assert len(summary.chunk_indexes) == 3 * len(steps)  # one small chunk and one chunk per image, per step
 
 
 def test_annotations_draw_the_features(full_log):
