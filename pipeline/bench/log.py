@@ -8,18 +8,19 @@ with a slight vignette, two dark cylinder silhouettes with blurred edges,
 and Gaussian sensor noise (sigma 2 grey levels); compression ratios of pure
 noise or constant images would mean nothing.
 
-Measured in the same run, on the same bytes:
+Measured in the same run, on the same bytes; the first row is the one judged
+against the target:
 
 * ``RunWriter`` at zstd level 1 (the default), level 3 (zstd's default) and
   uncompressed (level 0, as ``process`` writes a recording's PNG frames);
-* the foxglove-sdk writer alone at level 1 without the per-step flush (the
-  cost of crash safety), and with it but zstd on one thread
-  (``compression_threads=0``; by default the SDK's zstd runs one worker per
-  physical core);
-* peers: a plain ``write`` of the raw bytes with a flush per step;
+* peers: foxglove-sdk's MCAP writer at level 1 with a flush per step (what
+  RunWriter was built on before), without the flush (the cost of crash
+  safety), and with it but zstd on one thread (``compression_threads=0``; by
+  default the SDK's zstd runs one worker per physical core);
+  a plain ``write`` of the raw bytes with a flush per step;
   ``zstandard`` compressing them in memory at level 1 on all cores and on one
   thread, and on one thread with :data:`FAST_ZSTD_PARAMS`; and the least work
-  a writer of its own image chunks would do: each image's ``RawImage``
+  a writer of its own image chunks does: each image's ``RawImage``
   encoded into an MCAP message record, the record's CRC32 and its
   compression by ``zstandard`` (level 1 or :data:`FAST_ZSTD_PARAMS`; on the
   caller's thread, or on one worker thread per camera: both release the
@@ -39,10 +40,14 @@ and the yardstick are timed in rounds, each once per round
 (:func:`~pipeline.bench._timing.interleaved_medians`), so that load coming
 and going over the minute the bench takes falls on all of them alike.
 
-A second table prices the crash safety for the small messages: the same
-messages of a step with every topic (eight JSON topics, two overlays and the
-scene, no images) logged with the foxglove-sdk writer with and without a
-flush (a chunk boundary) after every step: time and file bytes per step.
+A second table prices the small messages of a step, the sink of a log
+without images (``servo --geometry-only``): steps with every topic but the
+images (eight JSON topics, from which the writer draws two overlays and the
+scene) written by ``RunWriter`` uncompressed (level 0, as ``servo
+--geometry-only`` writes them) and at level 1, and by foxglove-sdk's writer
+(the same drawing and encoding, then the SDK's channels) uncompressed and at
+level 1 with a flush (a chunk) after every step, and at level 1 without:
+time and file bytes per step.
 """
 
 from __future__ import annotations
@@ -57,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.bench._timing import QUIET_CANNY_MS, interleaved_medians, median_seconds, print_table, scaled_target, yardstick_ms
+from pipeline.bench._timing import QUIET_CANNY_MS, interleaved_medians, print_table, scaled_target, yardstick_ms
 
 HELP = "MCAP logging of two 2448x2048 mono8 images per step: MB/s and compression ratio"
 
@@ -100,13 +105,24 @@ def rig_images(count: int, seed: int = 0) -> list[np.ndarray]:
     return frames
 
 
+def _raw_image(topic: str, pixels: np.ndarray, log_time_ns: int):
+    """A rig frame as the ``foxglove.RawImage`` RunWriter logs, built whole (as foxglove-sdk's channels take it)."""
+    from foxglove.messages import RawImage
+
+    from pipeline.log import IMAGE_TOPICS
+    from pipeline.log._scene import timestamp
+
+    return RawImage(timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", width=WIDTH, height=HEIGHT, encoding="mono8",
+                    step=WIDTH, data=pixels.tobytes())
+
+
 def run(args) -> int:
     import foxglove
     import zstandard
+    from foxglove.channels import RawImageChannel
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
     from pipeline.log import IMAGE_TOPICS, RunWriter
-    from pipeline.log._writer import _channel, _raw_image
     from pipeline.loop import Step
     from pipeline.messages import ObjectPose, PosesMessage
 
@@ -140,7 +156,7 @@ def run(args) -> int:
             context = foxglove.Context()
             writer_options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1, **options)
             with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=writer_options) as mcap:
-                channels = {topic: _channel(topic, context) for topic in IMAGE_TOPICS}
+                channels = {topic: RawImageChannel(topic, context=context) for topic in IMAGE_TOPICS}
                 for k, pair in enumerate(pairs):
                     for (topic, channel), img in zip(channels.items(), pair):
                         channel.log(_raw_image(topic, img, k * 20_000_000), log_time=k * 20_000_000)
@@ -190,6 +206,7 @@ def run(args) -> int:
         ("RunWriter, zstd level 1 (default)", run_writer(1, "l1"), "l1"),
         ("RunWriter, zstd level 3", run_writer(3, "l3"), "l3"),
         ("RunWriter, uncompressed (level 0)", run_writer(0, "l0"), "l0"),
+        ("foxglove-sdk writer, level 1, flush per step", sdk("sdkf", flush=True), "sdkf"),
         ("foxglove-sdk writer, level 1, no flush", sdk("sdk", flush=False), "sdk"),
         ("foxglove-sdk writer, level 1, one zstd thread", sdk("sdk1", flush=True, compression_threads=0), "sdk1"),
         ("peer: raw write + flush per step", raw_write, None),
@@ -220,7 +237,8 @@ def run(args) -> int:
     print_table(f"MCAP logging, target >= {TARGET_MB_S:.0f} MB/s (two cameras at 50 Hz) at a {QUIET_CANNY_MS:g} ms Canny pair: "
                 f"{target:.0f} MB/s scaled by this run's yardstick", ["writer", "MB/s", "ratio", "x target", ""], rows)
     peers = {name: rate for name, rate, *_ in rows}
-    print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
+    print(f"RunWriter level 1: {ours:.0f} MB/s = {ours / peers['foxglove-sdk writer, level 1, flush per step']:.2f} x foxglove-sdk's writer, "
+          f"{ours / peers['peer: raw write + flush per step']:.2f} x raw write, "
           f"{ours / peers['peer: zstandard level 1, in memory']:.2f} x in-memory zstd, "
           f"{ours / peers[OWN_CHUNKS + 'fast, one thread']:.2f} x image chunks of our own at zstd fast on one thread")
     sdk_share, zstd_share = _gil_shares(frames)
@@ -240,9 +258,9 @@ def _gil_shares(frames: list[np.ndarray]) -> tuple[float, float]:
     """
     import foxglove
     import zstandard
+    from foxglove.channels import RawImageChannel
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-    from pipeline.log._writer import _channel, _raw_image
 
     image = np.vstack(frames * 2)
     running, count = True, [0]
@@ -260,7 +278,7 @@ def _gil_shares(frames: list[np.ndarray]) -> tuple[float, float]:
         context = foxglove.Context()
         options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1)
         with foxglove.open_mcap(Path(directory) / "gil.mcap", context=context, writer_options=options) as mcap:
-            channel = _channel("/cam_i/image", context)
+            channel = RawImageChannel("/cam_i/image", context=context)
             message = _raw_image("/cam_i/image", image, 0)
             compressor = zstandard.ZstdCompressor(level=1)
             thread = threading.Thread(target=spin)
@@ -275,9 +293,8 @@ def _gil_shares(frames: list[np.ndarray]) -> tuple[float, float]:
     return sdk / idle, zstd / idle
 
 
-def _small_messages(count: int) -> list[list[tuple[str, object]]]:
-    """Per step: (topic, payload) of every small message, as RunWriter logs them (JSON bytes, drawn protobufs)."""
-    from pipeline.log import _writer
+def _small_steps(count: int) -> list:
+    """``count`` steps with a message on every topic but the images, as the servo loop gives them to the writer."""
     from pipeline.loop import Step
     from pipeline.messages import (
         PARAM_NAMES,
@@ -316,50 +333,74 @@ def _small_messages(count: int) -> list[list[tuple[str, object]]]:
             "/control": control,
             "/stage": stage,
         }
-        steps.append([(topic, _writer._payload(m)) for topic, m in _writer._small_messages(Step(k, t, records))])
+        steps.append(Step(k, t, records))
     return steps
 
 
 def _flush_cost(args, path: Path) -> None:
     import foxglove
+    import orjson
+    from foxglove.channels import FrameTransformsChannel, ImageAnnotationsChannel, SceneUpdateChannel
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
-    from pipeline.log import IMAGE_TOPICS, TOPICS
-    from pipeline.log._writer import _channel
+    from pipeline.log import TOPICS, RunWriter
+    from pipeline.log._writer import _small_messages
+    from pipeline.messages import Record
 
-    steps = _small_messages(args.small_steps)
+    steps = _small_steps(args.small_steps)
+    typed = {"foxglove.ImageAnnotations": ImageAnnotationsChannel, "foxglove.SceneUpdate": SceneUpdateChannel,
+             "foxglove.FrameTransforms": FrameTransformsChannel}
     sizes = {}
 
-    def write(flush: bool):
+    def run_writer(level: int):
         def go():
-            context = foxglove.Context()
-            options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=1)
-            with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options) as mcap:
-                channels = {name: _channel(name, context) for name in TOPICS if name not in IMAGE_TOPICS}
-                for k, step in enumerate(steps):
-                    for topic, payload in step:
-                        channels[topic].log(payload, log_time=k * 20_000_000)
-                    if flush:
-                        mcap.flush()
-            sizes[flush] = path.stat().st_size
+            with RunWriter(path, config={}, overwrite=True, compression_level=level) as log:
+                for step in steps:
+                    log.write_step(step)
+            sizes[("ours", level)] = path.stat().st_size
 
         return go
 
-    rows = []
+    def sdk(level: int, flush: bool):
+        def channel(topic, context):
+            t = TOPICS[topic]
+            if t.record is not None:
+                return foxglove.Channel(topic, schema=t.record.json_schema(), message_encoding="json", context=context)
+            return typed[t.schema_name](topic, context=context)
+
+        def go():
+            context = foxglove.Context()
+            options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=level) if level else MCAPWriteOptions(compression=None)
+            with foxglove.open_mcap(path, allow_overwrite=True, context=context, writer_options=options) as mcap:
+                channels = {name: channel(name, context) for name, t in TOPICS.items() if t.record is not None or t.schema_name in typed}
+                for step in steps:
+                    for topic, message in _small_messages(step):
+                        payload = orjson.dumps(message.to_json()) if isinstance(message, Record) else message
+                        channels[topic].log(payload, log_time=step.t_ns)
+                    if flush:
+                        mcap.flush()
+            sizes[("sdk", level, flush)] = path.stat().st_size
+
+        return go
+
+    specs = [
+        ("RunWriter, uncompressed (level 0, servo --geometry-only)", run_writer(0), ("ours", 0)),
+        ("RunWriter, zstd level 1", run_writer(1), ("ours", 1)),
+        ("foxglove-sdk writer, uncompressed, flush after every step", sdk(0, True), ("sdk", 0, True)),
+        ("foxglove-sdk writer, zstd 1, flush after every step", sdk(1, True), ("sdk", 1, True)),
+        ("foxglove-sdk writer, zstd 1, no flush (1 MiB chunks)", sdk(1, False), ("sdk", 1, False)),
+    ]
     try:
-        for flush in (True, False):
-            seconds = median_seconds(write(flush), repeat=args.repeat, warmup=1)
-            rows.append(
-                [f"{'flush after every step' if flush else 'no flush (1 MiB chunks)'}", seconds / len(steps) * 1e6, sizes[flush] / len(steps)]
-            )
+        seconds = interleaved_medians([fn for _, fn, _ in specs], repeat=args.repeat)
     finally:
         path.unlink(missing_ok=True)
+    rows = [[name, s / len(steps) * 1e6, sizes[key] / len(steps)] for (name, _, key), s in zip(specs, seconds)]
     print_table(
-        f"crash safety for the small messages: {len(steps)} steps of 11 small messages each",
-        ["foxglove-sdk writer, zstd 1", "us/step", "bytes/step"],
+        f"the small messages of a step (the sink of a log without images): {len(steps)} steps of 8 JSON messages, "
+        f"2 overlays and the scene, drawn and encoded by the writer",
+        ["writer", "us/step", "bytes/step"],
         rows,
     )
-    print(
-        f"a chunk per step costs {rows[0][1] - rows[1][1]:.0f} us and {rows[0][2] - rows[1][2]:.0f} bytes per step "
-        f"({rows[0][2] / rows[1][2]:.2f} x the file size)"
-    )
+    by_name = {name: us for name, us, _ in rows}
+    print(f"RunWriter per step: {by_name[specs[0][0]]:.0f} us uncompressed (foxglove-sdk's writer {by_name[specs[2][0]]:.0f}), "
+          f"{by_name[specs[1][0]]:.0f} us at zstd 1 (foxglove-sdk's writer {by_name[specs[3][0]]:.0f})")

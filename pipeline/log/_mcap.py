@@ -25,6 +25,7 @@ from __future__ import annotations
 import struct
 import zlib
 from collections import Counter
+from collections.abc import Sequence
 from pathlib import Path
 
 import zstandard
@@ -34,7 +35,6 @@ from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    ChunkIndex,
     DataEnd,
     Footer,
     Header,
@@ -46,43 +46,59 @@ from mcap.records import (
     SummaryOffset,
 )
 
-__all__ = ["MAGIC", "Chunk", "McapFile"]
+__all__ = ["MAGIC", "Buffer", "Chunk", "McapFile"]
+
+#: A piece of a message's bytes.
+Buffer = bytes | memoryview
 
 MAGIC = b"\x89MCAP0\r\n"
+_OP_MESSAGE, _OP_CHUNK = int(Opcode.MESSAGE), int(Opcode.CHUNK)
+_OP_MESSAGE_INDEX, _OP_CHUNK_INDEX = int(Opcode.MESSAGE_INDEX), int(Opcode.CHUNK_INDEX)
 #: Message record up to its data: opcode, record length, channel_id, sequence, log_time, publish_time.
 _MESSAGE = struct.Struct("<BQHIQQ")
-_MESSAGE_FIELDS = 2 + 4 + 8 + 8
-#: Message index record up to its entries: opcode, record length, channel_id, entries' length; each entry log_time, offset.
-_MESSAGE_INDEX = struct.Struct("<BQHI")
-_MESSAGE_INDEX_ENTRY = 16
+#: Message index record of one message: opcode, record length, channel_id, the entries' length (16), log_time, offset.
+_MESSAGE_INDEX = struct.Struct("<BQHIQQ")
 #: Chunk record up to its compression: opcode, record length, message_start_time, message_end_time, uncompressed_size,
 #: uncompressed_crc; then compression (a length-prefixed string) and the records (a length-prefixed byte array).
 _CHUNK = struct.Struct("<BQQQQI")
+#: Chunk index record up to its message index offsets: opcode, record length, message_start_time, message_end_time,
+#: chunk_start_offset, chunk_length, the offsets' length; each offset channel_id, offset; then message_index_length,
+#: compression (a length-prefixed string), compressed_size, uncompressed_size.
+_CHUNK_INDEX = struct.Struct("<BQQQQQI")
+_CHUNK_INDEX_OFFSET = struct.Struct("<HQ")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
+_U64_U64 = struct.Struct("<QQ")
 
 
 class Chunk:
-    """The records of one chunk: gathered with :meth:`McapFile.add`, then compressed, then written.
+    """The records of one chunk, at most one message per channel (a step's): gathered with :meth:`McapFile.add`,
+    then compressed, then written.
 
     Attributes
     ----------
     size : int
         Uncompressed bytes of the records.
-    index : dict[int, list[tuple[int, int]]]
-        Channel id -> (log time, offset in the records) of each of its messages (the message index).
+    index : dict[int, tuple[int, int]]
+        Channel id -> (log time, offset in the records) of its message (the message index).
+    start, end : int
+        The earliest and the latest log time.
     crc : int
         CRC-32 of the uncompressed records, set by :meth:`compress`.
     data : bytes
         The records, compressed, set by :meth:`compress`.
+    compression : str
+        ``"zstd"`` or ``""`` (none), set by :meth:`compress`.
     """
 
-    __slots__ = ("_parts", "size", "index", "crc", "data", "compression")
+    __slots__ = ("_parts", "size", "index", "start", "end", "crc", "data", "compression")
 
     def __init__(self) -> None:
-        self._parts: list[bytes] = []
+        self._parts: list[Buffer] = []
         self.size = 0
-        self.index: dict[int, list[tuple[int, int]]] = {}
+        self.index: dict[int, tuple[int, int]] = {}
+        self.start = 2**64
+        self.end = 0
         self.crc = 0
         self.data = b""
         self.compression = ""
@@ -90,13 +106,19 @@ class Chunk:
     def __bool__(self) -> bool:
         return bool(self.index)
 
-    def _append(self, definitions: bytes, channel_id: int, sequence: int, log_time: int, data: bytes) -> None:
+    def _append(self, definitions: bytes | None, channel_id: int, sequence: int, log_time: int, data: Sequence[Buffer]) -> None:
+        if channel_id in self.index:
+            raise ValueError(f"channel {channel_id}: a chunk holds one message per channel")
         if definitions:
             self._parts.append(definitions)
             self.size += len(definitions)
-        self.index.setdefault(channel_id, []).append((log_time, self.size))
-        self._parts += (_MESSAGE.pack(Opcode.MESSAGE, _MESSAGE_FIELDS + len(data), channel_id, sequence, log_time, log_time), data)
-        self.size += _MESSAGE.size + len(data)
+        self.index[channel_id] = (log_time, self.size)
+        length = sum(map(len, data))
+        self._parts.append(_MESSAGE.pack(_OP_MESSAGE, 22 + length, channel_id, sequence, log_time, log_time))
+        self._parts += data
+        self.size += _MESSAGE.size + length
+        self.start = min(self.start, log_time)
+        self.end = max(self.end, log_time)
 
     def compress(self, compressor: zstandard.ZstdCompressor | None) -> Chunk:
         """Join the records, take their CRC-32 and compress them with ``compressor`` (None: leave them uncompressed).
@@ -131,9 +153,10 @@ class McapFile:
         self._schemas: dict[tuple[str, str, bytes], Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._undefined: dict[int, bytes] = {}  # channel id -> its schema and channel records, until its first message
-        self._sequences: Counter = Counter()
+        self._sequences: dict[int, int] = {}  # channel id -> the last message's sequence number
         self._messages: Counter = Counter()  # channel id -> messages written
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes = bytearray()  # the summary's chunk index records
+        self._chunks = 0
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._start: int | None = None  # the earliest and the latest log time written
@@ -173,36 +196,39 @@ class McapFile:
 
     # -- messages ---------------------------------------------------------------------
 
-    def add(self, chunk: Chunk, channel_id: int, log_time: int, data: bytes) -> None:
-        """Put the channel's next message into ``chunk`` (publish time = log time; sequence 1, 2, ... per channel)."""
-        self._sequences[channel_id] += 1
-        chunk._append(self._undefined.pop(channel_id, b""), channel_id, self._sequences[channel_id], log_time, data)
+    def add(self, chunk: Chunk, channel_id: int, log_time: int, data: Sequence[Buffer]) -> None:
+        """Put the channel's next message into ``chunk`` (publish time = log time; sequence 1, 2, ... per channel).
+
+        ``data`` is the message's bytes in pieces (bytes, or byte-format memoryviews), joined when the chunk is compressed.
+        """
+        sequence = self._sequences[channel_id] = self._sequences.get(channel_id, 0) + 1
+        chunk._append(self._undefined.pop(channel_id, None), channel_id, sequence, log_time, data)
 
     def write_chunk(self, chunk: Chunk) -> None:
         """Write a compressed chunk and its message index records, and index it."""
-        times = [t for entries in chunk.index.values() for t, _ in entries]
-        start, end = min(times), max(times)
         compression = chunk.compression.encode()
-        head = (_CHUNK.pack(Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + len(chunk.data), start, end, chunk.size, chunk.crc)
-                + _U32.pack(len(compression)) + compression + _U64.pack(len(chunk.data)))
+        compressed = len(chunk.data)
+        head = (_CHUNK.pack(_OP_CHUNK, 8 + 8 + 8 + 4 + 4 + len(compression) + 8 + compressed, chunk.start, chunk.end, chunk.size, chunk.crc)
+                + _U32.pack(len(compression)) + compression + _U64.pack(compressed))
         chunk_offset = self._offset
-        index_offset = chunk_offset + len(head) + len(chunk.data)
-        offsets, indexes = {}, []
-        for channel_id, entries in chunk.index.items():
-            offsets[channel_id] = index_offset + sum(map(len, indexes))
-            flat = [v for entry in entries for v in entry]
-            indexes.append(_MESSAGE_INDEX.pack(Opcode.MESSAGE_INDEX, 2 + 4 + _MESSAGE_INDEX_ENTRY * len(entries), channel_id,
-                                               _MESSAGE_INDEX_ENTRY * len(entries)) + struct.pack(f"<{len(flat)}Q", *flat))
-            self._messages[channel_id] += len(entries)
-        message_indexes = b"".join(indexes)
-        self._write(head, chunk.data, message_indexes)
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=start, message_end_time=end, chunk_start_offset=chunk_offset, chunk_length=len(head) + len(chunk.data),
-            message_index_offsets=offsets, message_index_length=len(message_indexes), compression=chunk.compression,
-            compressed_size=len(chunk.data), uncompressed_size=chunk.size,
-        ))
-        self._start = start if self._start is None else min(start, self._start)
-        self._end = end if self._end is None else max(end, self._end)
+        chunk_length = len(head) + compressed
+        offset = chunk_offset + chunk_length
+        indexes, offsets = [], []
+        for channel_id, (log_time, position) in chunk.index.items():
+            indexes.append(_MESSAGE_INDEX.pack(_OP_MESSAGE_INDEX, 2 + 4 + 16, channel_id, 16, log_time, position))
+            offsets.append(_CHUNK_INDEX_OFFSET.pack(channel_id, offset))
+            offset += _MESSAGE_INDEX.size
+            self._messages[channel_id] += 1
+        self._write(head, chunk.data, b"".join(indexes))
+        offsets_field = b"".join(offsets)
+        self._chunk_indexes += _CHUNK_INDEX.pack(
+            _OP_CHUNK_INDEX, 8 * 4 + 4 + len(offsets_field) + 8 + 4 + len(compression) + 8 + 8, chunk.start, chunk.end, chunk_offset,
+            chunk_length, len(offsets_field))
+        self._chunk_indexes += offsets_field + _U64.pack(_MESSAGE_INDEX.size * len(indexes)) + _U32.pack(len(compression)) + compression
+        self._chunk_indexes += _U64_U64.pack(compressed, chunk.size)
+        self._chunks += 1
+        self._start = chunk.start if self._start is None else min(chunk.start, self._start)
+        self._end = chunk.end if self._end is None else max(chunk.end, self._end)
 
     def flush(self) -> None:
         """Hand everything written so far to the operating system (no fsync)."""
@@ -221,18 +247,16 @@ class McapFile:
             statistics = Statistics(
                 message_count=sum(self._messages.values()), schema_count=len(self._schemas), channel_count=len(self._channels),
                 attachment_count=len(self._attachment_indexes), metadata_count=len(self._metadata_indexes),
-                chunk_count=len(self._chunk_indexes), message_start_time=start, message_end_time=end,
+                chunk_count=self._chunks, message_start_time=start, message_end_time=end,
                 channel_message_counts={cid: self._messages[cid] for cid in self._channels if self._messages[cid]},
             )
-            for opcode, records in ((Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, list(self._channels.values())),
-                                    (Opcode.STATISTICS, [statistics]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
-                                    (Opcode.ATTACHMENT_INDEX, self._attachment_indexes), (Opcode.METADATA_INDEX, self._metadata_indexes)):
+            for opcode, records in ((Opcode.SCHEMA, _records(*self._schemas.values())), (Opcode.CHANNEL, _records(*self._channels.values())),
+                                    (Opcode.STATISTICS, _records(statistics)), (Opcode.CHUNK_INDEX, bytes(self._chunk_indexes)),
+                                    (Opcode.ATTACHMENT_INDEX, _records(*self._attachment_indexes)),
+                                    (Opcode.METADATA_INDEX, _records(*self._metadata_indexes))):
                 if records:
-                    group_start = builder.count
-                    for record in records:
-                        record.write(builder)
-                    groups.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + group_start,
-                                                group_length=builder.count - group_start))
+                    groups.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + builder.count, group_length=len(records)))
+                    builder.write(records)
             summary_offset_start = summary_start + builder.count
             for group in groups:
                 group.write(builder)

@@ -66,6 +66,7 @@ import threading
 import time
 from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +78,7 @@ import pipeline
 from microservo.errors import RunInterrupted
 from pipeline.log._images import EncodedImage, pixels_of
 from pipeline.log._layout import LAYOUT_NAME, foxglove_layout
-from pipeline.log._mcap import Chunk, McapFile
+from pipeline.log._mcap import Buffer, Chunk, McapFile
 from pipeline.log._scene import frame_transforms, image_annotations, scene_update, timestamp
 from pipeline.log._topics import DERIVED_TOPICS, IMAGE_TOPICS, TOPICS
 from pipeline.loop import Step
@@ -97,6 +98,8 @@ UNIX_TIME_FROM_NS = 10**18
 _VERSIONED = ("numpy", "scipy", "opencv-python-headless", "filterpy", "numba", "foxglove-sdk", "mcap", "mcap-protobuf-support")
 _MEDIA_TYPES = {".json": "application/json", ".toml": "application/toml", ".csv": "text/csv", ".txt": "text/plain"}
 _IMAGE_ENCODINGS = {np.dtype(np.uint8): "mono8", np.dtype(np.uint16): "mono16"}
+#: ``foxglove.RawImage``'s ``data``: field 6, a length-delimited field (protobuf's wire type 2).
+_RAW_IMAGE_DATA_TAG = bytes([6 << 3 | 2])
 #: A camera's features topic -> (the overlay drawn from them, the image it is drawn on).
 _OVERLAYS = {f"/cam_{c}/features": (f"/cam_{c}/annotations", f"/cam_{c}/image") for c in IMAGE_TOPICS.values()}
 
@@ -374,10 +377,14 @@ def _small_messages(step: Step, time_base_ns: int = 0) -> list[tuple[str, object
     return [(topic, small[topic]) for topic in TOPICS if topic in small]
 
 
-def _payload(message) -> bytes:
-    """A message's bytes: a record's JSON, a Foxglove message's protobuf encoding."""
+def _payload(message) -> tuple[Buffer, ...]:
+    """A message's bytes, in pieces: a record's JSON, a Foxglove message's protobuf encoding, a raw image's three pieces."""
     # records hold finite numbers only (checked when built), so orjson's NaN -> null never happens
-    return orjson.dumps(message.to_json()) if isinstance(message, Record) else message.encode()
+    if isinstance(message, Record):
+        return (orjson.dumps(message.to_json()),)
+    if isinstance(message, _RawImage):
+        return message.head, message.pixels, message.tail
+    return (message.encode(),)
 
 
 def _schema(topic: str, message) -> tuple[str, str, str, bytes]:
@@ -391,7 +398,7 @@ def _schema(topic: str, message) -> tuple[str, str, str, bytes]:
     if record is not None:
         schema = record.json_schema()
         return "json", schema["title"], "jsonschema", json.dumps(schema).encode()
-    definition = type(message).get_schema()
+    definition = (RawImage if isinstance(message, _RawImage) else type(message)).get_schema()
     return "protobuf", definition.name, definition.encoding, definition.data
 
 
@@ -402,11 +409,35 @@ def _raw_pixels(topic: str, pixels) -> np.ndarray:
     return pixels
 
 
-def _raw_image(topic: str, pixels, log_time_ns: int) -> RawImage:
+@dataclass(frozen=True)
+class _RawImage:
+    """A ``foxglove.RawImage`` as the three pieces of its protobuf encoding, the pixels not copied.
+
+    ``head`` holds the fields before ``data`` and ``data``'s tag and length,
+    ``tail`` the one after it (``frame_id``): protobuf writes the fields in
+    the order of their numbers, so ``head + pixels + tail`` is the very
+    encoding of the whole message (``RawImage(..., data=pixels).encode()``).
+    """
+
+    head: bytes
+    pixels: memoryview
+    tail: bytes
+
+
+def _raw_image(topic: str, pixels, log_time_ns: int) -> _RawImage:
     pixels = _raw_pixels(topic, pixels)
     height, width = pixels.shape
-    data = np.ascontiguousarray(pixels, dtype=pixels.dtype.newbyteorder("<")).tobytes()
-    return RawImage(
-        timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", width=width, height=height,
-        encoding=_IMAGE_ENCODINGS[pixels.dtype], step=width * pixels.itemsize, data=data,
-    )
+    data = memoryview(np.ascontiguousarray(pixels, dtype=pixels.dtype.newbyteorder("<"))).cast("B")
+    fields = RawImage(timestamp=timestamp(log_time_ns), width=width, height=height, encoding=_IMAGE_ENCODINGS[pixels.dtype],
+                      step=width * pixels.itemsize).encode()
+    return _RawImage(fields + _RAW_IMAGE_DATA_TAG + _varint(len(data)), data, RawImage(frame_id=f"cam_{IMAGE_TOPICS[topic]}").encode())
+
+
+def _varint(value: int) -> bytes:
+    """Protobuf's base-128 varint of an integer >= 0."""
+    out = bytearray()
+    while value >= 0x80:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)

@@ -21,8 +21,9 @@ def test_bench_log_prints_both_tables(capsys, tmp_path):
     for row in ("RunWriter, zstd level 1 (default)", "peer: raw write + flush per step", "peer: zstandard level 1, in memory",
                 "foxglove-sdk writer, level 1, one zstd thread", "peer: zstandard level 1, one thread, in memory",
                 "peer: zstandard fast, one thread, in memory", "peer: RawImage record, CRC, zstd, write: fast, a thread each",
-                "a Python thread runs at",
-                "flush after every step", "no flush (1 MiB chunks)"):
+                "foxglove-sdk writer, level 1, flush per step", "a Python thread runs at",
+                "RunWriter, uncompressed (level 0, servo --geometry-only)", "foxglove-sdk writer, uncompressed, flush after every step",
+                "foxglove-sdk writer, zstd 1, no flush (1 MiB chunks)"):
         assert row in out
     assert "target >= 501 MB/s" in out
     assert list(tmp_path.iterdir()) == []  # the bench file is removed

@@ -10,6 +10,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from pipeline.log import RunWriter, open_run
 from pipeline.loop import Step
 from pipeline.messages import MESSAGE_TYPES, PosesMessage
+from tests.pipeline.log.conftest import T0_NS
 
 # DESIGN.md's topic table: topic -> (schema name, schema encoding, message encoding)
 DESIGN_TABLE = {
@@ -271,3 +272,17 @@ def test_the_layout_is_in_the_form_studio_imports_and_export_writes_it(run_cli, 
     assert (tmp_path / LAYOUT_NAME).read_bytes() == foxglove_layout()
     code, _, err = run_cli("export", full_log[0])
     assert code == 2 and "expected --csv FILE and/or --layout FILE" in err
+
+
+@pytest.mark.parametrize("shape, dtype, step", [((2048, 2448), np.uint8, 1), ((40, 60), np.uint16, 3)])
+def test_a_raw_image_is_written_as_foxglove_sdk_encodes_it(shape, dtype, step):
+    from foxglove.messages import RawImage
+
+    from pipeline.log._scene import timestamp
+    from pipeline.log._writer import _payload, _raw_image
+
+    pixels = np.random.default_rng(5).integers(0, np.iinfo(dtype).max, shape, dtype=dtype)[:, ::step]  # a 5 MB frame; a strided one
+    whole = RawImage(timestamp=timestamp(T0_NS), frame_id="cam_j", width=pixels.shape[1], height=pixels.shape[0],
+                     encoding="mono8" if dtype == np.uint8 else "mono16", step=pixels.shape[1] * pixels.itemsize,
+                     data=np.ascontiguousarray(pixels, dtype=pixels.dtype.newbyteorder("<")).tobytes())
+    assert b"".join(_payload(_raw_image("/cam_j/image", pixels, T0_NS))) == whole.encode()
