@@ -13,22 +13,25 @@ A chunk's records are gathered in a :class:`Chunk` by the caller;
 thread: it touches nothing but the chunk and the compressor it is given, and
 releases the GIL while it computes the CRC and compresses.
 :meth:`McapFile.write_chunk` then writes the chunks in the order it is given
-them.  The records written once per file are the ``mcap`` package's record
-classes; those written for every message (message, chunk and message index
-records) are packed here with :mod:`struct`, field by field as the
-specification lists them and as the ``mcap`` package's classes write them,
-without copying the messages' bytes more than once.
+them.  The records written once per file or channel are the ``mcap``
+package's record classes; those written for every chunk and message (message,
+chunk, message index and chunk index records) are packed here with
+:mod:`struct`, field by field as the specification lists them and as the
+``mcap`` package's classes write them (those build each record through a
+stream, a call per field, too slow for a record per message of a log without
+images), and without copying a message's bytes more than once (when its
+chunk is joined).
 """
 
 from __future__ import annotations
 
 import struct
-import zlib
 from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
 import zstandard
+from isal.isal_zlib import crc32
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -127,7 +130,7 @@ class Chunk:
         """
         records = b"".join(self._parts)
         self._parts = []
-        self.crc = zlib.crc32(records)
+        self.crc = crc32(records)
         self.data = records if compressor is None else compressor.compress(records)
         self.compression = "" if compressor is None else "zstd"
         return self
@@ -264,7 +267,7 @@ class McapFile:
             # the footer's CRC covers the summary and the footer's own fields before it (MCAP spec, Footer)
             footer_head = struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start)
             footer = Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                            summary_crc=zlib.crc32(footer_head, zlib.crc32(summary)))
+                            summary_crc=crc32(footer_head, crc32(summary)))
             self._file.write(summary + _records(footer) + MAGIC)
         finally:
             self._file.close()
@@ -272,7 +275,7 @@ class McapFile:
     def _write(self, *parts: bytes) -> None:
         for part in parts:
             self._file.write(part)
-            self._crc = zlib.crc32(part, self._crc)
+            self._crc = crc32(part, self._crc)
             self._offset += len(part)
 
 

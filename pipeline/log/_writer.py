@@ -1,4 +1,4 @@
-"""The run log writer: one MCAP file per run, written with foxglove-sdk.
+"""The run log writer: one MCAP file per run, written record by record (:mod:`pipeline.log._mcap`).
 
 A run log holds
 
@@ -37,22 +37,61 @@ the first step, once the base is known.
 
 Crash safety
 ------------
-Each step is written as two chunks and flushed to the operating system: first
-the small messages (JSON, overlays, scene), then the images.  A process
-killed with SIGKILL therefore leaves every step before the one being written
-intact; :func:`pipeline.log.open_run` salvages them from a file without a
-footer.  Keeping images out of the small chunks lets readers of the JSON
-topics (``replay``'s summary, ``export``) skip the image chunks through the
-chunk index.  Inside ``with RunWriter(...)`` SIGINT and SIGTERM raise
-:class:`~microservo.errors.RunInterrupted`, so the block unwinds and the file is
-closed with its summary and footer; the previous handlers are restored on exit
-(only in the main thread, where Python delivers signals).
+Each step is written as a chunk of its small messages (JSON, overlays,
+scene), then a chunk per image, and flushed to the operating system before
+:meth:`RunWriter.write_step` returns.  A process killed with SIGKILL
+therefore leaves every step before the one being written intact;
+:func:`pipeline.log.open_run` salvages them from a file without a footer.
+Keeping images out of the small chunks lets readers of the JSON topics
+(``replay``'s summary, ``export``) skip the image chunks through the chunk
+index, and a reader of one camera the other's.  Inside ``with RunWriter(...)``
+SIGINT and SIGTERM raise :class:`~microservo.errors.RunInterrupted`, so the
+block unwinds and the file is closed with its summary and footer; a signal
+that arrives while a step is being written is raised once the step is
+written, so the file never ends in half a record.  The previous handlers are
+restored on exit (only in the main thread, where Python delivers signals).
 
-Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1), the
-fastest the SDK takes: 0.9x of the 500 MB/s two 50 Hz cameras need on a quiet
-machine (scaled by the Canny yardstick), while zstd's default level 3 reaches
-about a fifth of that for a few percent better ratio (``microservo bench log``
-measures both, and what would reach the target: docs/speed.md).
+Writing the file: records of our own, images compressed on worker threads
+-------------------------------------------------------------------------
+The writer writes every record itself (:mod:`pipeline.log._mcap`: the header,
+attachments, metadata, chunks with their message indexes, the data end, the
+summary with schemas, channels, statistics, chunk, attachment and metadata
+indexes and summary offsets, the footer), not through foxglove-sdk's MCAP
+writer, which it was built on until the two cameras' 500 MB/s were measured
+out of its reach (0.85-0.94x of the scaled target): the SDK holds the GIL
+while it compresses (its Python bindings call its Rust writer without
+releasing it), and its ``compression_threads`` gave nothing reliable.  Now
+each image is a chunk of its own, compressed by ``zstandard`` at the same zstd
+level on its camera's worker thread (one per image topic, started at its first
+image; ``zstandard`` and the CRC release the GIL), while the caller's thread
+builds, compresses and writes the step's small chunk; the chunks are written
+in that order, the small one first.  Decisions:
+
+* *The messages are the SDK's.*  Protobuf messages are encoded by
+  foxglove-sdk's message classes and described by their own schemas; a raw
+  image is ``RawImage``'s other fields, encoded by the SDK, around the pixels
+  themselves (protobuf writes the fields in the order of their numbers, so the
+  bytes are those of the whole message, without copying the pixels); a JSON
+  topic's schema is its record's JSON Schema, serialised as the SDK serialised
+  it.  ``tests/pipeline/log/test_mcap.py`` compares every message with the
+  logs the SDK-based writer wrote for the same steps: the same bytes.
+* *A step is on disk before write_step returns.*  Compressing a step's
+  images while the caller goes on to the next step would hide the log's cost
+  in a real run, but the step the caller has just counted would still be in
+  memory when the process is killed: ``test_crash.py`` and ``test_kill.py``
+  require every reported step complete, so the caller waits for its step.
+* *One writer per file.*  Keeping the SDK for the small messages would leave
+  two writers, each with its own summary, for one file.
+* *The same level.*  ``compression_level`` is zstd's level through
+  ``zstandard`` as it was through the SDK (the same ratio on the rig's
+  images); finer zstd parameters that compress these images faster at the
+  same ratio (``FAST_ZSTD_PARAMS`` of ``microservo bench log``) are not a
+  level, and the target is met without them.
+
+Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): RATE_L1,
+while zstd's default level 3 reaches about a fifth of that for a few percent
+better ratio (``microservo bench log`` measures both, the SDK's writer
+beside them: docs/speed.md).
 """
 
 from __future__ import annotations
