@@ -45,9 +45,9 @@ without images (``servo --geometry-only``): steps with every topic but the
 images (eight JSON topics, from which the writer draws two overlays and the
 scene) written by ``RunWriter`` uncompressed (level 0, as ``servo
 --geometry-only`` writes them) and at level 1, and by foxglove-sdk's writer
-(the same drawing and encoding, then the SDK's channels) uncompressed and at
-level 1 with a flush (a chunk) after every step, and at level 1 without:
-time and file bytes per step.
+(the same drawing and encoding, then the SDK's channels, but not RunWriter's
+checks of the step) uncompressed and at level 1 with a flush (a chunk) after
+every step, and at level 1 without: time and file bytes per step.
 """
 
 from __future__ import annotations
@@ -397,7 +397,7 @@ def _flush_cost(args, path: Path) -> None:
     rows = [[name, s / len(steps) * 1e6, sizes[key] / len(steps)] for (name, _, key), s in zip(specs, seconds)]
     print_table(
         f"the small messages of a step (the sink of a log without images): {len(steps)} steps of 8 JSON messages, "
-        f"2 overlays and the scene, drawn and encoded by the writer",
+        f"2 overlays and the scene, drawn and encoded by the writer (foxglove-sdk's rows: alike, without RunWriter's checks of the step)",
         ["writer", "us/step", "bytes/step"],
         rows,
     )

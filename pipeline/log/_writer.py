@@ -63,7 +63,8 @@ while it compresses (its Python bindings call its Rust writer without
 releasing it), and its ``compression_threads`` gave nothing reliable.  Now
 each image is a chunk of its own, compressed by ``zstandard`` at the same zstd
 level on its camera's worker thread (one per image topic, started at its first
-image; ``zstandard`` and the CRC release the GIL), while the caller's thread
+image; ``zstandard`` and ISA-L's CRC-32, zlib's checksum at a third of its
+cost, release the GIL), while the caller's thread
 builds, compresses and writes the step's small chunk; the chunks are written
 in that order, the small one first.  Decisions:
 
@@ -88,10 +89,11 @@ in that order, the small one first.  Decisions:
   same ratio (``FAST_ZSTD_PARAMS`` of ``microservo bench log``) are not a
   level, and the target is met without them.
 
-Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): RATE_L1,
-while zstd's default level 3 reaches about a fifth of that for a few percent
-better ratio (``microservo bench log`` measures both, the SDK's writer
-beside them: docs/speed.md).
+Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): 2.0-2.7x
+the 500 MB/s two 50 Hz cameras need, scaled by the Canny yardstick, and
+1.15-1.7x foxglove-sdk's writer in the same rounds (three runs of
+``microservo bench log`` on a loaded machine: docs/logs.md), while zstd's
+default level 3 reaches about a fifth of that for a few percent better ratio.
 """
 
 from __future__ import annotations

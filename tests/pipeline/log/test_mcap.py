@@ -41,11 +41,11 @@ def _write_like_the_data(name, path):
 
 
 def _records(path):
-    """Every message as (topic, log time, publish time, sequence, message encoding, schema name, encoding, data, bytes),
-    the metadata and the attachments, read with mcap's indexed reader, CRCs checked."""
+    """Every message as (topic, log time, publish time, sequence, channel id, message encoding, schema id, name, encoding,
+    data, the message's bytes), the metadata and the attachments, read with mcap's indexed reader, CRCs checked."""
     with open(path, "rb") as f:
         reader = SeekingReader(f, validate_crcs=True)
-        messages = [(c.topic, m.log_time, m.publish_time, m.sequence, c.message_encoding, s.name, s.encoding, s.data, m.data)
+        messages = [(c.topic, m.log_time, m.publish_time, m.sequence, c.id, c.message_encoding, s.id, s.name, s.encoding, s.data, m.data)
                     for s, c, m in reader.iter_messages(log_time_order=False)]
         metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         attachments = {a.name: (a.media_type, a.log_time, a.create_time, a.data) for a in reader.iter_attachments()}
@@ -69,7 +69,7 @@ def test_the_messages_are_the_ones_foxglove_sdk_wrote(tmp_path, name):
     after, after_metadata, after_attachments = _records(path)
     assert len(after) == len(before) > 0
     for b, a in zip(before, after, strict=True):
-        assert a == b, f"{b[0]} at {b[1]}: {a[:7]} != {b[:7]}"  # every field and the message's bytes
+        assert a == b, f"{b[0]} at {b[1]}: {a[:9]} != {b[:9]}"  # every field and the message's bytes
     for fields in (*before_metadata.values(), *after_metadata.values()):
         for key in [k for k in fields if k in _VARYING or k.startswith("version.")]:
             del fields[key]
