@@ -106,14 +106,15 @@ def rig_images(count: int, seed: int = 0) -> list[np.ndarray]:
 
 
 def _raw_image(topic: str, pixels: np.ndarray, log_time_ns: int):
-    """A rig frame as the ``foxglove.RawImage`` RunWriter logs, built whole (as foxglove-sdk's channels take it)."""
+    """A mono8 frame as the ``foxglove.RawImage`` RunWriter logs, built whole (as foxglove-sdk's channels take it)."""
     from foxglove.messages import RawImage
 
     from pipeline.log import IMAGE_TOPICS
     from pipeline.log._scene import timestamp
 
-    return RawImage(timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", width=WIDTH, height=HEIGHT, encoding="mono8",
-                    step=WIDTH, data=pixels.tobytes())
+    height, width = pixels.shape
+    return RawImage(timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", width=width, height=height, encoding="mono8",
+                    step=width, data=pixels.tobytes())
 
 
 def run(args) -> int:
@@ -260,7 +261,6 @@ def _gil_shares(frames: list[np.ndarray]) -> tuple[float, float]:
     import zstandard
     from foxglove.channels import RawImageChannel
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
-
 
     image = np.vstack(frames * 2)
     running, count = True, [0]
