@@ -348,8 +348,8 @@ class RunWriter:
                 compressing.append(worker.submit(self._chunk([(topic, image)], log_time).compress, compressor))
             if chunk:
                 self._mcap.write_chunk(chunk.compress(self._compressor))
-            for chunk in compressing:
-                self._mcap.write_chunk(chunk.result())
+            for future in compressing:
+                self._mcap.write_chunk(future.result())
             self._mcap.flush()
             self._last_t_ns = t_ns
         finally:
