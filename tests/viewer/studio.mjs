@@ -146,7 +146,7 @@ async function openLog(browser, port, index, logPath, layoutText, dir) {
   }, layoutText);
   const name = path.basename(logPath);
   const logUrl = `http://127.0.0.1:${port}/logs/${index}/${encodeURIComponent(name)}`;
-  await page.goto(`http://127.0.0.1:${port}/?ds=remote-file&ds.url=${encodeURIComponent(logUrl)}`, { waitUntil: "load" });
+  await page.goto(`http://127.0.0.1:${port}/?ds=remote-file&ds.url=${encodeURIComponent(logUrl)}`, { waitUntil: "load", timeout: LOAD_TIMEOUT_MS });
 
   // import the layout through the app's Layouts sidebar (its tabs carry data-sidebar-key)
   const layoutsButton = await page.waitForSelector('[data-sidebar-key="layouts"]', { timeout: LOAD_TIMEOUT_MS });
