@@ -87,13 +87,15 @@ in that order, the small one first.  Decisions:
   ``zstandard`` as it was through the SDK (the same ratio on the rig's
   images); finer zstd parameters that compress these images faster at the
   same ratio (``FAST_ZSTD_PARAMS`` of ``microservo bench log``) are not a
-  level, and the target is met without them.
+  level; they are the next step if the target is to be met on a quiet
+  machine too.
 
-Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): 2.0-2.7x
-the 500 MB/s two 50 Hz cameras need, scaled by the Canny yardstick, and
-1.15-1.7x foxglove-sdk's writer in the same rounds (three runs of
-``microservo bench log`` on a loaded machine: docs/logs.md), while zstd's
-default level 3 reaches about a fifth of that for a few percent better ratio.
+Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): 1.15-1.7x
+foxglove-sdk's writer in the same rounds, 0.95-2.7x the 500 MB/s two 50 Hz
+cameras need scaled by the Canny yardstick (four runs of ``microservo bench
+log`` on a shared, loaded machine; the 0.95 at the least load:
+docs/logs.md), while zstd's default level 3 reaches about a fifth of that for
+a few percent better ratio.
 """
 
 from __future__ import annotations
