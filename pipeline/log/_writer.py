@@ -87,13 +87,12 @@ in that order, the small one first.  Decisions:
   ``zstandard`` as it was through the SDK (the same ratio on the rig's
   images); finer zstd parameters that compress these images faster at the
   same ratio (``FAST_ZSTD_PARAMS`` of ``microservo bench log``) are not a
-  level; they are the next step if the target is to be met on a quiet
-  machine too.
+  level; they are the next step should the target need a margin.
 
-Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): 1.15-1.7x
+Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): 1.15-1.9x
 foxglove-sdk's writer in the same rounds, 0.95-2.7x the 500 MB/s two 50 Hz
-cameras need scaled by the Canny yardstick (four runs of ``microservo bench
-log`` on a shared, loaded machine; the 0.95 at the least load:
+cameras need scaled by the Canny yardstick (met in five runs of six of
+``microservo bench log`` on a shared machine; 572 MB/s with both cores free:
 docs/logs.md), while zstd's default level 3 reaches about a fifth of that for
 a few percent better ratio.
 """
