@@ -1,4 +1,4 @@
-"""The run log writer: one MCAP file per run, written with foxglove-sdk.
+"""The run log writer: one MCAP file per run, written record by record (:mod:`pipeline.log._mcap`).
 
 A run log holds
 
@@ -37,54 +37,90 @@ the first step, once the base is known.
 
 Crash safety
 ------------
-Each step is written as two chunks and flushed to the operating system: first
-the small messages (JSON, overlays, scene), then the images.  A process
-killed with SIGKILL therefore leaves every step before the one being written
-intact; :func:`pipeline.log.open_run` salvages them from a file without a
-footer.  Keeping images out of the small chunks lets readers of the JSON
-topics (``replay``'s summary, ``export``) skip the image chunks through the
-chunk index.  Inside ``with RunWriter(...)`` SIGINT and SIGTERM raise
-:class:`~microservo.errors.RunInterrupted`, so the block unwinds and the file is
-closed with its summary and footer; the previous handlers are restored on exit
-(only in the main thread, where Python delivers signals).
+Each step is written as a chunk of its small messages (JSON, overlays,
+scene), then a chunk per image, and flushed to the operating system before
+:meth:`RunWriter.write_step` returns.  A process killed with SIGKILL
+therefore leaves every step before the one being written intact;
+:func:`pipeline.log.open_run` salvages them from a file without a footer.
+Keeping images out of the small chunks lets readers of the JSON topics
+(``replay``'s summary, ``export``) skip the image chunks through the chunk
+index, and a reader of one camera the other's.  Inside ``with RunWriter(...)``
+SIGINT and SIGTERM raise :class:`~microservo.errors.RunInterrupted`, so the
+block unwinds and the file is closed with its summary and footer; a signal
+that arrives while a step is being written is raised once the step is
+written, so the file never ends in half a record.  The previous handlers are
+restored on exit (only in the main thread, where Python delivers signals).
 
-Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1), the
-fastest the SDK takes: 0.9x of the 500 MB/s two 50 Hz cameras need on a quiet
-machine (scaled by the Canny yardstick), while zstd's default level 3 reaches
-about a fifth of that for a few percent better ratio (``microservo bench log``
-measures both, and what would reach the target: docs/speed.md).
+Writing the file: records of our own, images compressed on worker threads
+-------------------------------------------------------------------------
+The writer writes every record itself (:mod:`pipeline.log._mcap`: the header,
+attachments, metadata, chunks with their message indexes, the data end, the
+summary with schemas, channels, statistics, chunk, attachment and metadata
+indexes and summary offsets, the footer), not through foxglove-sdk's MCAP
+writer, which it was built on until the two cameras' 500 MB/s were measured
+out of its reach (0.85-0.94x of the scaled target): the SDK holds the GIL
+while it compresses (its Python bindings call its Rust writer without
+releasing it), and its ``compression_threads`` gave nothing reliable.  Now
+each image is a chunk of its own, compressed by ``zstandard`` at the same zstd
+level on its camera's worker thread (one per image topic, started at its first
+image; ``zstandard`` and ISA-L's CRC-32, zlib's checksum at a third of its
+cost, release the GIL), while the caller's thread
+builds, compresses and writes the step's small chunk; the chunks are written
+in that order, the small one first.  Decisions:
+
+* *The messages are the SDK's.*  Protobuf messages are encoded by
+  foxglove-sdk's message classes and described by their own schemas; a raw
+  image is ``RawImage``'s other fields, encoded by the SDK, around the pixels
+  themselves (protobuf writes the fields in the order of their numbers, so the
+  bytes are those of the whole message, without copying the pixels); a JSON
+  topic's schema is its record's JSON Schema, serialised as the SDK serialised
+  it.  ``tests/pipeline/log/test_mcap.py`` compares every message with the
+  logs the SDK-based writer wrote for the same steps: the same bytes.
+* *A step is on disk before write_step returns.*  Compressing a step's
+  images while the caller goes on to the next step would hide the log's cost
+  in a real run, but the step the caller has just counted would still be in
+  memory when the process is killed: ``test_crash.py`` and ``test_kill.py``
+  require every reported step complete, so the caller waits for its step.
+* *One writer per file.*  Keeping the SDK for the small messages would leave
+  two writers, each with its own summary, for one file.
+* *The same level.*  ``compression_level`` is zstd's level through
+  ``zstandard`` as it was through the SDK (the same ratio on the rig's
+  images); finer zstd parameters that compress these images faster at the
+  same ratio (``FAST_ZSTD_PARAMS`` of ``microservo bench log``) are not a
+  level; they are the next step should the target need a margin.
+
+Compression is zstd at level :data:`DEFAULT_COMPRESSION_LEVEL` (1): 1.15-1.9x
+foxglove-sdk's writer in the same rounds, 0.95-2.7x the 500 MB/s two 50 Hz
+cameras need scaled by the Canny yardstick (met in five runs of six of
+``microservo bench log`` on a shared machine; 572 MB/s with both cores free:
+docs/logs.md), while zstd's default level 3 reaches about a fifth of that for
+a few percent better ratio.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
-import functools
 import importlib.metadata
 import json
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
-import foxglove
 import numpy as np
 import orjson
-from foxglove.channels import (
-    CompressedImageChannel,
-    FrameTransformsChannel,
-    ImageAnnotationsChannel,
-    RawImageChannel,
-    SceneUpdateChannel,
-)
-from foxglove.mcap import MCAPCompression, MCAPWriteOptions
+import zstandard
 from foxglove.messages import CompressedImage, RawImage
 
 import pipeline
 from microservo.errors import RunInterrupted
 from pipeline.log._images import EncodedImage, pixels_of
 from pipeline.log._layout import LAYOUT_NAME, foxglove_layout
+from pipeline.log._mcap import Buffer, Chunk, McapFile
 from pipeline.log._scene import frame_transforms, image_annotations, scene_update, timestamp
 from pipeline.log._topics import DERIVED_TOPICS, IMAGE_TOPICS, TOPICS
 from pipeline.loop import Step
@@ -94,6 +130,8 @@ __all__ = ["RunWriter", "DEFAULT_COMPRESSION_LEVEL", "METADATA_NAME", "UNIX_TIME
 
 #: zstd level of the chunks (see the module docstring for the trade-off).
 DEFAULT_COMPRESSION_LEVEL = 1
+#: zstd's highest level.
+MAX_COMPRESSION_LEVEL = 22
 #: Name of the run's metadata record.
 METADATA_NAME = "microservo"
 #: A first ``t_ns`` at or after this (2001-09-09T01:46:40Z in Unix ns) is taken as a Unix time: time base 0.
@@ -102,6 +140,8 @@ UNIX_TIME_FROM_NS = 10**18
 _VERSIONED = ("numpy", "scipy", "opencv-python-headless", "filterpy", "numba", "foxglove-sdk", "mcap", "mcap-protobuf-support")
 _MEDIA_TYPES = {".json": "application/json", ".toml": "application/toml", ".csv": "text/csv", ".txt": "text/plain"}
 _IMAGE_ENCODINGS = {np.dtype(np.uint8): "mono8", np.dtype(np.uint16): "mono16"}
+#: ``foxglove.RawImage``'s ``data``: field 6, a length-delimited field (protobuf's wire type 2).
+_RAW_IMAGE_DATA_TAG = bytes([6 << 3 | 2])
 #: A camera's features topic -> (the overlay drawn from them, the image it is drawn on).
 _OVERLAYS = {f"/cam_{c}/features": (f"/cam_{c}/annotations", f"/cam_{c}/image") for c in IMAGE_TOPICS.values()}
 
@@ -147,10 +187,10 @@ class RunWriter:
         default: the wall clock now, or 0 for a source already in Unix time.
         A re-run passes its source's, so both logs share one clock.
     compression_level : int
-        zstd level, >= 1; 0 writes the chunks uncompressed.  A chunk per step
-        (crash safety) costs ~100 µs with zstd and ~20 µs without, which
-        matters for logs without images (``servo --geometry-only``), whose
-        small messages compress little anyway.
+        zstd level of the chunks, 1 to 22; 0 writes them uncompressed.  A
+        chunk per step (crash safety) costs more with zstd than without,
+        which matters for logs without images (``servo --geometry-only``),
+        whose small messages compress little anyway.
 
     Examples
     --------
@@ -171,8 +211,9 @@ class RunWriter:
         compression_level: int = DEFAULT_COMPRESSION_LEVEL,
         time_base_ns: int | None = None,
     ):
-        if not (isinstance(compression_level, int) and compression_level >= 0):
-            raise ValueError(f"compression_level: expected an integer >= 0 (0: uncompressed), got {compression_level!r}")
+        if not (isinstance(compression_level, int) and 0 <= compression_level <= MAX_COMPRESSION_LEVEL):
+            raise ValueError(f"compression_level: expected an integer from 0 (uncompressed) to {MAX_COMPRESSION_LEVEL} "
+                             f"(zstd's highest), got {compression_level!r}")
         if time_base_ns is not None and not (isinstance(time_base_ns, int) and time_base_ns >= 0):
             raise ValueError(f"time_base_ns: expected an integer >= 0 (Unix ns), got {time_base_ns!r}")
         self.path = Path(path)
@@ -186,26 +227,26 @@ class RunWriter:
             "created_utc": _dt.datetime.fromtimestamp(created_ns / 1e9, _dt.UTC).isoformat(timespec="seconds"),
             **{f"version.{k}": v for k, v in versions().items()},
         }
-        self._context = foxglove.Context()
-        if compression_level == 0:
-            options = MCAPWriteOptions(compression=None)
-        else:
-            options = MCAPWriteOptions(compression=MCAPCompression.Zstd, compression_level=compression_level)
-        self._mcap = foxglove.open_mcap(self.path, allow_overwrite=overwrite, context=self._context, writer_options=options)
-        self._loggers: dict[str, Callable[[object, int], None]] = {}
+        self._level = compression_level
+        self._compressor = self._new_compressor()  # the small messages' (the caller's thread)
+        self._cameras: dict[str, tuple[ThreadPoolExecutor, zstandard.ZstdCompressor | None]] = {}  # image topic -> its worker
+        self._channels: dict[str, int] = {}
         self._image_kinds: dict[str, str] = {}
         self._last_t_ns: int | None = None
         self._closing = False
+        self._writing = False  # inside write_step: a signal waits for the step to be written
+        self._signal: int | None = None
         self._saved_handlers: dict[int, object] = {}
         self._calibration = calibration
         self._metadata = {name: dict(fields) for name, fields in (metadata or {}).items()}
         self._wall_start_ns = created_ns
         #: Log time of ``t_ns = 0``; None until the first step (or :meth:`close`) decides it.
         self.time_base_ns: int | None = time_base_ns
+        self._mcap = McapFile(self.path, overwrite=overwrite, library=f"microservo {pipeline.__version__}")
         attachments = {LAYOUT_NAME: foxglove_layout(), **(attachments or {})}
         for name, data in attachments.items():
-            media_type = _MEDIA_TYPES.get(Path(name).suffix, "application/octet-stream")
-            self._mcap.attach(log_time=0, create_time=0, name=name, media_type=media_type, data=bytes(data))
+            self._mcap.attach(name, _MEDIA_TYPES.get(Path(name).suffix, "application/octet-stream"), bytes(data))
+        self._mcap.flush()
 
     # -- context manager and signals ------------------------------------------------
 
@@ -224,30 +265,46 @@ class RunWriter:
             self._saved_handlers.clear()
 
     def _on_signal(self, signum, frame) -> None:
-        if not self._closing:
-            raise RunInterrupted(signum)
+        if self._closing:
+            return
+        if self._writing:
+            self._signal = signum  # raised once the step is written: the file never holds half a record
+            return
+        raise RunInterrupted(signum)
 
     def close(self) -> None:
         """Write the summary and footer and close the file (idempotent)."""
         if self._closing:
             return
         self._closing = True
-        if self._last_t_ns is None:
-            self._write_metadata(self._wall_start_ns if self.time_base_ns is None else self.time_base_ns)
-        self._mcap.close()
+        try:
+            for worker, _ in self._cameras.values():
+                worker.shutdown()
+            if self._last_t_ns is None:
+                self._write_metadata(self._wall_start_ns if self.time_base_ns is None else self.time_base_ns)
+        finally:
+            self._mcap.close()
 
     def _write_metadata(self, time_base_ns: int) -> None:
         self.time_base_ns = time_base_ns
-        self._mcap.write_metadata(METADATA_NAME, {**self._record, "time_base_ns": str(time_base_ns)})
+        self._mcap.add_metadata(METADATA_NAME, {**self._record, "time_base_ns": str(time_base_ns)})
         for name, fields in self._metadata.items():
-            self._mcap.write_metadata(name, fields)
+            self._mcap.add_metadata(name, fields)
+
+    def _new_compressor(self) -> zstandard.ZstdCompressor | None:
+        return zstandard.ZstdCompressor(level=self._level) if self._level else None
 
     # -- writing ----------------------------------------------------------------------
 
     def write_step(self, step: Step) -> None:
         """Log every message of ``step`` at ``log_time = time_base_ns + step.t_ns``, draw the overlays and the scene, flush.
 
-        The first step also writes the metadata record and the frame transforms ``/tf``.
+        The first step also writes the metadata record and the frame transforms
+        ``/tf``.  The small messages form one chunk, each image one more,
+        compressed on its camera's worker thread while the small chunk is
+        compressed and written; the chunks are written in that order and
+        flushed before this returns.  SIGINT / SIGTERM arriving meanwhile
+        raise :class:`~microservo.errors.RunInterrupted` once the step is written.
 
         Raises
         ------
@@ -275,21 +332,48 @@ class RunWriter:
         log_time = base + t_ns
         if log_time >= 2**64:
             raise ValueError(f"step.t_ns: {t_ns} ns after the time base {base} ns is past MCAP's 64-bit log time")
-        small = _small_messages(step, base)  # checks the step before anything is written
-        if first:
-            self._write_metadata(base)
-            transforms = frame_transforms(self._calibration, log_time)
-            if transforms is not None:
-                small.insert(0, ("/tf", transforms))
-        for topic, message in small:
-            self._log(topic, message, log_time)
-        self._mcap.flush()
-        images = [(t, m) for t, m in step.messages.items() if t in IMAGE_TOPICS]
-        for topic, image in images:
-            self._log(topic, self._image(topic, image, log_time), log_time)
-        if images:
+        # the step is checked before anything is written
+        small = _small_messages(step, base)
+        images = [(t, self._image(t, m, log_time)) for t, m in step.messages.items() if t in IMAGE_TOPICS]
+        self._writing = True
+        try:
+            if first:
+                self._write_metadata(base)
+                transforms = frame_transforms(self._calibration, log_time)
+                if transforms is not None:
+                    small.insert(0, ("/tf", transforms))
+            chunk = self._chunk(small, log_time)
+            compressing: list[Future[Chunk]] = []
+            for topic, image in images:
+                worker, compressor = self._camera(topic)
+                compressing.append(worker.submit(self._chunk([(topic, image)], log_time).compress, compressor))
+            if chunk:
+                self._mcap.write_chunk(chunk.compress(self._compressor))
+            for future in compressing:
+                self._mcap.write_chunk(future.result())
             self._mcap.flush()
-        self._last_t_ns = t_ns
+            self._last_t_ns = t_ns
+        finally:
+            self._writing = False
+            signum, self._signal = self._signal, None
+            if signum is not None:
+                raise RunInterrupted(signum)
+
+    def _camera(self, topic: str) -> tuple[ThreadPoolExecutor, zstandard.ZstdCompressor | None]:
+        """The image topic's worker thread and its compressor, started at its first image."""
+        if topic not in self._cameras:
+            self._cameras[topic] = (ThreadPoolExecutor(1, thread_name_prefix=f"log-{topic}"), self._new_compressor())
+        return self._cameras[topic]
+
+    def _chunk(self, messages: list[tuple[str, object]], log_time_ns: int) -> Chunk:
+        """A chunk of the messages, each encoded on its topic's channel (registered at its first message)."""
+        chunk = Chunk()
+        for topic, message in messages:
+            channel = self._channels.get(topic)
+            if channel is None:
+                channel = self._channels[topic] = self._mcap.channel(topic, *_schema(topic, message))
+            self._mcap.add(chunk, channel, log_time_ns, _payload(message))
+        return chunk
 
     def _image(self, topic: str, image, log_time_ns: int):
         """``foxglove.CompressedImage`` of an :class:`EncodedImage` (its own bytes), ``RawImage`` of an array.
@@ -306,17 +390,6 @@ class RunWriter:
             _, png = cv2.imencode(".png", _raw_pixels(topic, image))
             image = EncodedImage(image, png.tobytes())
         return CompressedImage(timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", data=image.data, format=image.format)
-
-    def _log(self, topic: str, message, log_time_ns: int) -> None:
-        log = self._loggers.get(topic)
-        if log is None:
-            compressed = self._image_kinds.get(topic) == "compressed"
-            channel = _channel(topic, self._context, compressed=compressed)
-            # a JSON channel's bytes go straight to the SDK's channel (foxglove.Channel.log only dispatches on the type)
-            log = self._loggers[topic] = (
-                functools.partial(_log_json, channel.base.log) if isinstance(channel, foxglove.Channel) else _log_typed(channel)
-            )
-        log(message, log_time_ns)
 
 
 # -- what a step's messages become (also the payloads ``microservo bench log`` times) --------
@@ -346,19 +419,29 @@ def _small_messages(step: Step, time_base_ns: int = 0) -> list[tuple[str, object
     return [(topic, small[topic]) for topic in TOPICS if topic in small]
 
 
-def _log_json(base_log, message: Record, log_time_ns: int) -> None:
-    base_log(_payload(message), log_time_ns, None)
-
-
-def _log_typed(channel):
-    """``log(message, log_time_ns)`` of a typed channel (images, overlays, scene, transforms)."""
-    return lambda message, log_time_ns: channel.log(message, log_time=log_time_ns)
-
-
-def _payload(message):
-    """What a channel logs: a record's JSON bytes, any other message (a Foxglove protobuf) itself."""
+def _payload(message) -> tuple[Buffer, ...]:
+    """A message's bytes, in pieces: a record's JSON, a Foxglove message's protobuf encoding, a raw image's three pieces."""
     # records hold finite numbers only (checked when built), so orjson's NaN -> null never happens
-    return orjson.dumps(message.to_json()) if isinstance(message, Record) else message
+    if isinstance(message, Record):
+        return (orjson.dumps(message.to_json()),)
+    if isinstance(message, _RawImage):
+        return message.head, message.pixels, message.tail
+    return (message.encode(),)
+
+
+def _schema(topic: str, message) -> tuple[str, str, str, bytes]:
+    """The message encoding and the schema (name, encoding, data) of a topic's channel, from its first message.
+
+    A JSON topic's schema is its record's JSON Schema, named by its title and
+    serialised as foxglove-sdk serialises a channel's JSON Schema
+    (``json.dumps``); a Foxglove message's is its type's protobuf descriptor set.
+    """
+    record = TOPICS[topic].record
+    if record is not None:
+        schema = record.json_schema()
+        return "json", schema["title"], "jsonschema", json.dumps(schema).encode()
+    definition = (RawImage if isinstance(message, _RawImage) else type(message)).get_schema()
+    return "protobuf", definition.name, definition.encoding, definition.data
 
 
 def _raw_pixels(topic: str, pixels) -> np.ndarray:
@@ -368,23 +451,35 @@ def _raw_pixels(topic: str, pixels) -> np.ndarray:
     return pixels
 
 
-def _raw_image(topic: str, pixels, log_time_ns: int) -> RawImage:
+@dataclass(frozen=True)
+class _RawImage:
+    """A ``foxglove.RawImage`` as the three pieces of its protobuf encoding, the pixels not copied.
+
+    ``head`` holds the fields before ``data`` and ``data``'s tag and length,
+    ``tail`` the one after it (``frame_id``): protobuf writes the fields in
+    the order of their numbers, so ``head + pixels + tail`` is the very
+    encoding of the whole message (``RawImage(..., data=pixels).encode()``).
+    """
+
+    head: bytes
+    pixels: memoryview
+    tail: bytes
+
+
+def _raw_image(topic: str, pixels, log_time_ns: int) -> _RawImage:
     pixels = _raw_pixels(topic, pixels)
     height, width = pixels.shape
-    data = np.ascontiguousarray(pixels, dtype=pixels.dtype.newbyteorder("<")).tobytes()
-    return RawImage(
-        timestamp=timestamp(log_time_ns), frame_id=f"cam_{IMAGE_TOPICS[topic]}", width=width, height=height,
-        encoding=_IMAGE_ENCODINGS[pixels.dtype], step=width * pixels.itemsize, data=data,
-    )
+    data = memoryview(np.ascontiguousarray(pixels, dtype=pixels.dtype.newbyteorder("<"))).cast("B")
+    fields = RawImage(timestamp=timestamp(log_time_ns), width=width, height=height, encoding=_IMAGE_ENCODINGS[pixels.dtype],
+                      step=width * pixels.itemsize).encode()
+    return _RawImage(fields + _RAW_IMAGE_DATA_TAG + _varint(len(data)), data, RawImage(frame_id=f"cam_{IMAGE_TOPICS[topic]}").encode())
 
 
-def _channel(topic: str, context: foxglove.Context, *, compressed: bool = False):
-    """The channel of ``topic`` (an image topic: of ``foxglove.CompressedImage`` when ``compressed``)."""
-    t = TOPICS[topic]
-    if t.record is not None:
-        return foxglove.Channel(topic, schema=t.record.json_schema(), message_encoding="json", context=context)
-    if compressed:
-        return CompressedImageChannel(topic, context=context)
-    typed = {"foxglove.RawImage": RawImageChannel, "foxglove.ImageAnnotations": ImageAnnotationsChannel,
-             "foxglove.SceneUpdate": SceneUpdateChannel, "foxglove.FrameTransforms": FrameTransformsChannel}
-    return typed[t.schema_name](topic, context=context)
+def _varint(value: int) -> bytes:
+    """Protobuf's base-128 varint of an integer >= 0."""
+    out = bytearray()
+    while value >= 0x80:
+        out.append(value & 0x7F | 0x80)
+        value >>= 7
+    out.append(value)
+    return bytes(out)
