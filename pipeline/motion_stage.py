@@ -64,6 +64,7 @@ __all__ = [
     "axis_jacobian",
     "tilt_from_axis",
     "tilt_rate_to_omega",
+    "tilt_rotation",
     "MotionStageStep",
 ]
 
@@ -117,6 +118,12 @@ def _jacobian(cx: float, sx: float, cy: float, sy: float) -> np.ndarray:
 def axis_from_tilt(tilt_rad) -> np.ndarray:
     """b's unit axis for tilts (theta_x, theta_y) (rad): ``R_y(theta_y) R_x(theta_x) z``."""
     return _axis(*_tilt_trig(tilt_rad))
+
+
+def tilt_rotation(tilt_rad) -> np.ndarray:
+    """The rotation ``R_y(theta_y) R_x(theta_x)`` (3x3) of tilts (theta_x, theta_y) (rad): b's axis is its last column."""
+    cx, sx, cy, sy = _tilt_trig(tilt_rad)
+    return np.array([[cy, sy * sx, sy * cx], [0.0, cx, -sx], [-sy, cy * sx, cy * cx]])
 
 
 def axis_jacobian(tilt_rad) -> np.ndarray:

@@ -3,7 +3,8 @@
 A recording is a folder::
 
     calibration.json
-    frames.csv        t_ns,cam_i,cam_j[,stage_x_um,stage_y_um,stage_z_um]   (paths relative to the folder)
+    frames.csv        t_ns,cam_i,cam_j[,stage_x_um,stage_y_um,stage_z_um[,stage_tilt_x_rad,stage_tilt_y_rad]]
+                      (paths relative to the folder)
     cam_i/*.png|tif   8- or 16-bit grey (colour is converted)
     cam_j/*.png|tif
     meta.json         optional: {"objects": {"a": {"diameter_um": ...}, "b": {...}}}
@@ -48,7 +49,7 @@ import numpy as np
 
 from calibration import Calibration, load_calibration
 from microservo.errors import CalibrationError, RecordingError
-from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, TRUTH_COLUMNS
+from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_ahead, decode_image_bytes
 from pipeline.sources._protocol import STATUSES, CameraDescription, ClosingSource, Frame, SourceDescription
 
@@ -56,6 +57,7 @@ __all__ = [
     "STATUSES",
     "FRAMES_COLUMNS",
     "STAGE_COLUMNS",
+    "STAGE_TILT_COLUMNS",
     "TRUTH_COLUMNS",
     "FrameEntry",
     "Frame",
@@ -84,6 +86,8 @@ class FrameEntry:
         Absolute image paths (None when the row is too short).
     stage_um : ndarray (3,) or None
         The stage columns, when the file has them and they parse.
+    stage_tilt_rad : ndarray (2,) or None
+        The stage's tilt columns, when the file has them and they parse.
     status : str
         ``ok`` or one of :data:`STATUSES`.
     detail : str
@@ -97,6 +101,7 @@ class FrameEntry:
     stage_um: np.ndarray | None
     status: str
     detail: str = ""
+    stage_tilt_rad: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -122,6 +127,8 @@ class Recording:
         Every data row of ``frames.csv``, in file order.
     has_stage : bool
         Whether ``frames.csv`` has the stage columns.
+    has_stage_tilt : bool
+        Whether it also has the stage's tilt columns.
     meta : dict or None
         ``meta.json``, when present and valid.
     truth : tuple of TruthPose
@@ -137,6 +144,7 @@ class Recording:
     meta: dict | None
     truth: tuple[TruthPose, ...]
     warnings: tuple[str, ...]
+    has_stage_tilt: bool = False
 
     @property
     def good_frames(self) -> tuple[FrameEntry, ...]:
@@ -207,42 +215,44 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         raise RecordingError(f"{frames_path}: header lacks column(s) {', '.join(missing)}; expected t_ns,cam_i,cam_j, got {','.join(header)}")
     col = {name: header.index(name) for name in header}
     has_stage = all(c in col for c in STAGE_COLUMNS)
+    has_tilt = has_stage and all(c in col for c in STAGE_TILT_COLUMNS)
+    stage_columns = STAGE_COLUMNS + STAGE_TILT_COLUMNS if has_tilt else STAGE_COLUMNS if has_stage else ()
     data = [r for r in rows[1:] if any(cell.strip() for cell in r)]
     if not data:
         raise RecordingError(f"{frames_path}: no frames (only a header)")
 
     entries = []
     last_t = None
-    need = max(col[c] for c in FRAMES_COLUMNS + (STAGE_COLUMNS if has_stage else ())) + 1
+    need = max(col[c] for c in FRAMES_COLUMNS + stage_columns) + 1
     for k, row in enumerate(data):
         if len(row) < need:
             entries.append(FrameEntry(k, None, None, None, None, "bad_row", f"row {k + 2}: {len(row)} fields, expected {need}"))
             continue
         t_ns = _parse_int(row[col["t_ns"]])
         cam_i, cam_j = (root / row[col[c]].strip() for c in ("cam_i", "cam_j"))
-        stage = None
+        stage = tilt = None
         if has_stage:
             try:
-                stage = np.array([float(row[col[c]]) for c in STAGE_COLUMNS])
+                values = np.array([float(row[col[c]]) for c in stage_columns])
             except ValueError:
-                stage = None
-            if stage is not None and not np.isfinite(stage).all():  # "nan", "inf": numbers to float(), no position
-                stage = None
+                values = None
+            if values is not None and np.isfinite(values).all():  # "nan", "inf": numbers to float(), no position
+                stage, tilt = values[:3], values[3:] if has_tilt else None
         if t_ns is None:
-            entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer"))
+            entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer", tilt))
             continue
         if last_t is not None and t_ns <= last_t:
-            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "non_increasing_time", f"t_ns {t_ns} is not after {last_t}"))
+            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "non_increasing_time", f"t_ns {t_ns} is not after {last_t}", tilt))
             continue
         lost = [p for p in (cam_i, cam_j) if not p.is_file()]
         if lost:
-            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "missing_image", f"{lost[0]} does not exist"))
+            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "missing_image", f"{lost[0]} does not exist", tilt))
             continue
         if has_stage and stage is None:
             entries.append(FrameEntry(k, t_ns, cam_i, cam_j, None, "bad_row", f"row {k + 2}: stage columns are not finite numbers"))
             continue
         last_t = t_ns
-        entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "ok"))
+        entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "ok", stage_tilt_rad=tilt))
 
     warnings = []
     meta = None
@@ -261,7 +271,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         truth, problem = _read_truth(truth_path)
         if problem:
             warnings.append(problem)
-    return Recording(root, calibration, tuple(entries), has_stage, meta, truth, tuple(warnings))
+    return Recording(root, calibration, tuple(entries), has_stage, meta, truth, tuple(warnings), has_tilt)
 
 
 def _read_truth(path: Path) -> tuple[tuple[TruthPose, ...], str]:
@@ -295,21 +305,22 @@ def read_frame(recording: Recording, entry: FrameEntry) -> Frame:
 
     Entries whose status is not ``ok`` are returned as they are, without images.
     """
+    stage = {"stage_um": entry.stage_um, "stage_tilt_rad": entry.stage_tilt_rad}
     if entry.status != "ok":
-        return Frame(entry.index, entry.t_ns, status=entry.status, detail=entry.detail, stage_um=entry.stage_um)
+        return Frame(entry.index, entry.t_ns, status=entry.status, detail=entry.detail, **stage)
     images, pngs = [], []
     sizes = SizeCheck(recording.calibration)
     for cam, path in (("i", entry.cam_i), ("j", entry.cam_j)):
         try:
             img, png = decode_image_bytes(path.read_bytes())
         except (ImageProblem, OSError) as exc:
-            return Frame(entry.index, entry.t_ns, status="unreadable_image", detail=f"{path}: {exc}", stage_um=entry.stage_um)
+            return Frame(entry.index, entry.t_ns, status="unreadable_image", detail=f"{path}: {exc}", **stage)
         wrong = sizes.problem(cam, img)
         if wrong:
-            return Frame(entry.index, entry.t_ns, status="wrong_size", detail=f"{path}: {wrong}", stage_um=entry.stage_um)
+            return Frame(entry.index, entry.t_ns, status="wrong_size", detail=f"{path}: {wrong}", **stage)
         images.append(img)
         pngs.append(png)
-    return Frame(entry.index, entry.t_ns, images[0], images[1], png_i=pngs[0], png_j=pngs[1], stage_um=entry.stage_um)
+    return Frame(entry.index, entry.t_ns, images[0], images[1], png_i=pngs[0], png_j=pngs[1], **stage)
 
 
 def iter_frames(recording: Recording) -> Iterator[Frame]:
@@ -355,6 +366,7 @@ class RecordingSource(ClosingSource):
             diameters_um={n: d for n in ("a", "b") if (d := rec.diameter_um(n))},
             truth=rec.truth,
             has_stage=rec.has_stage,
+            has_stage_tilt=rec.has_stage_tilt,
             warnings=rec.warnings,
         )
 

@@ -38,8 +38,19 @@ where every coordinate the input drives follows the stage's first-order lag
   (``stage_noise_um`` before).  A stage that reports its position better
   than the images measure it makes :math:`p` as good as the average of all
   frames; a stage that reports it worse adds nothing (and is not rejected
-  for it).  The axis, which the columns do not give, comes from the images
-  alone (the IMM below, run beside it).
+  for it).  With the stage's tilts recorded too (:math:`\theta_k`, ``driven="stage_pose"``), the
+  axis is b's axis in the gripper :math:`a` (constant up to the fixed
+  model's drift ``fixed_axis_drift``: b sits in its gripper as a on its
+  platform) turned by the stage, plus the recorded
+  tilts' own error :math:`e_k` (white, in the state as :math:`j_k` is):
+  :math:`d_k = R(\theta_k) a + e_k`
+  (:func:`pipeline.motion_stage.tilt_rotation`: linear, :math:`H =
+  (R(\theta_k), I)`); the error's variance is what the spread of
+  :math:`R(\theta_k)^T d_k` shows, as for the position
+  (``stage_tilt_noise_rad`` before), in the state
+  :math:`(o, j, a, e)`.  Tilts better than the images make the
+  axis as good as the average of all frames; without them it comes from
+  the images alone (the IMM below, run beside it).
 
 **A part that nothing moves** (a in ``servo``, ``a_fixed``: the platform
 is never commanded): a :class:`~filterpy.kalman.KalmanFilter` on
@@ -105,6 +116,7 @@ import dataclasses
 import functools
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
@@ -113,13 +125,14 @@ from scipy.stats import chi2
 
 from microservo._validation import check_array, check_positive
 from pipeline.messages import ObjectPose, PosesMessage
-from pipeline.motion_stage import axis_and_jacobian, axis_jacobian, first_order_lag, tilt_from_axis
+from pipeline.motion_stage import axis_and_jacobian, axis_jacobian, first_order_lag, tilt_from_axis, tilt_rate_to_omega, tilt_rotation
 
 __all__ = ["DRIVEN", "TrackConfig", "TrackParams", "TrackEstimate", "Tracker", "TrackStage", "smooth", "driven_model", "fixed_model",
            "imm_models"]
 
-#: What drives b's filter: nothing (images alone: the IMM), the stage's commands (servo), the recorded stage positions.
-DRIVEN = ("none", "command", "stage_position")
+#: What drives b's filter: nothing (images alone: the IMM), the stage's commands (servo), the recorded stage positions,
+#: the recorded stage positions and tilts.
+DRIVEN = ("none", "command", "stage_position", "stage_pose")
 
 
 @dataclass(frozen=True)
@@ -164,6 +177,10 @@ class TrackConfig:
     stage_noise_um : float
         The recorded stage positions' error per frame (µm, standard deviation
         per axis) until the recording itself shows it (``driven="stage_position"``).
+    stage_tilt_noise_rad : float
+        The same for the recorded tilts (rad): five times the images' axis
+        error (0.0012°), a stage taken as worse than the images until the
+        recording shows otherwise.
     gate_probability : float
         Probability mass inside the Mahalanobis gate.
     max_rejections : int
@@ -198,6 +215,7 @@ class TrackConfig:
     driven_accel_um_s2: float = 5.0
     driven_axis_accel_per_s2: float = 5e-4
     stage_noise_um: float = 0.5
+    stage_tilt_noise_rad: float = 1e-4
     gate_probability: float = 0.9999
     max_rejections: int = 5
     max_coast_steps: int = 10
@@ -210,7 +228,8 @@ class TrackConfig:
     def __post_init__(self):
         for name in ("dt_s", "accel_um_s2", "axis_accel_per_s2", "jerk_um_s3", "axis_jerk_per_s3", "fast_jerk_um_s3",
                      "fast_axis_jerk_per_s3", "fixed_drift_um", "fixed_axis_drift", "driven_accel_um_s2", "driven_axis_accel_per_s2",
-                     "stage_noise_um", "axis_floor", "start_velocity_std_um_s", "start_accel_std_um_s2", "start_axis_rate_std_per_s",
+                     "stage_noise_um", "stage_tilt_noise_rad", "axis_floor", "start_velocity_std_um_s", "start_accel_std_um_s2",
+                     "start_axis_rate_std_per_s",
                      "start_axis_accel_std_per_s2"):
             check_positive(getattr(self, name), name)
         if not self.stage_lag_s >= 0:
@@ -282,6 +301,19 @@ def _chi2(probability: float, dof: int) -> float:
     return float(chi2.ppf(probability, dof))
 
 
+class _Recorded(NamedTuple):
+    """The recorded stage at one frame (``driven="stage_position"`` or ``"stage_pose"``): b's end centre (µm) and tilts
+    (rad, ``stage_pose`` only), with their rates from the frame before (µm/s, rad/s)."""
+
+    position_um: np.ndarray
+    velocity_um_s: np.ndarray
+    tilt_rad: np.ndarray | None = None
+    tilt_rate_rad_s: np.ndarray | None = None
+
+
+_NO_STAGE = _Recorded(np.zeros(3), np.zeros(3))
+
+
 @dataclass(frozen=True)
 class _Layout:
     """Where a filter's state keeps the end centre, its velocity, the axis (or the tilts) and its rate.
@@ -289,7 +321,9 @@ class _Layout:
     With ``jitter`` the state holds b's offset from the recorded stage
     position in ``p`` and the recorded position's error of this frame in
     ``jitter``; the end centre is the stage position plus both, its velocity
-    the stage's (``v`` is empty).  ``dim`` is the state's length.
+    the stage's (``v`` is empty).  With ``axis_jitter`` too, ``d`` is the
+    axis in the gripper, turned by the recorded tilts, and ``axis_jitter``
+    their error at this frame.  ``dim`` is the state's length.
     """
 
     p: np.ndarray
@@ -299,11 +333,15 @@ class _Layout:
     dim: int
     tilt: bool = False  # d holds the stage's two tilts, dv their rates (the measured axis is d(theta))
     jitter: np.ndarray | None = None
+    axis_jitter: np.ndarray | None = None
 
     @functools.cached_property
     def _measured(self) -> np.ndarray:
-        """The state entries a measurement depends on: the end centre's (``p``, ``jitter``) and the axis's (``d``)."""
-        return np.concatenate([self.p, self.jitter if self.jitter is not None else np.arange(0), self.d])
+        """The state entries a measurement depends on: the end centre's (``p``, ``jitter``) and the axis's (``d``,
+        ``axis_jitter``)."""
+        none = np.arange(0)
+        return np.concatenate([self.p, self.jitter if self.jitter is not None else none, self.d,
+                               self.axis_jitter if self.axis_jitter is not None else none])
 
     @functools.cached_property
     def _h(self) -> np.ndarray:
@@ -312,6 +350,8 @@ class _Layout:
         h[np.arange(3), self.p] = 1.0
         if self.jitter is not None:
             h[np.arange(3), self.jitter] = 1.0
+        if self.axis_jitter is not None:
+            h[np.arange(3, 6), self.axis_jitter] = 1.0
         if not self.tilt:
             h[np.arange(3, 6), self.d] = 1.0
         h.flags.writeable = False
@@ -327,10 +367,17 @@ class _Layout:
         """The tilts' columns of the Jacobian (``d``, consecutive)."""
         return slice(int(self.d[0]), int(self.d[-1]) + 1)
 
-    def measure(self, x: np.ndarray, stage_um: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The predicted measurement (end centre, axis) of state ``x`` and its Jacobian H (6 x dim)."""
+    def measure(self, x: np.ndarray, stage: _Recorded = _NO_STAGE) -> tuple[np.ndarray, np.ndarray]:
+        """The predicted measurement (end centre, axis) of state ``x`` and its Jacobian H (6 x dim); ``stage`` is the
+        frame's recorded stage (``jitter`` layouts)."""
         if self.jitter is not None:
-            return np.concatenate([x[self.p] + x[self.jitter] + stage_um, x[self.d]]), self._h
+            center = x[self.p] + x[self.jitter] + stage.position_um
+            if self.axis_jitter is None:
+                return np.concatenate([center, x[self.d]]), self._h
+            rotation = tilt_rotation(stage.tilt_rad)
+            h = self._h.copy()
+            h[3:, self.d] = rotation
+            return np.concatenate([center, rotation @ x[self.d] + x[self.axis_jitter]]), h
         if self.tilt:
             axis, jacobian = axis_and_jacobian(x[self.d])
             h = self._h.copy()
@@ -351,16 +398,20 @@ class _Layout:
         hm = h[:, self._measured]
         return hm @ block @ hm.T
 
-    def pose(self, x: np.ndarray, p: np.ndarray, stage: tuple | None = None) -> tuple:
+    def pose(self, x: np.ndarray, p: np.ndarray, stage: _Recorded = _NO_STAGE) -> tuple:
         """End centre, velocity, unit axis, axis rate and the 6x6 covariance of (end centre, axis) of a state.
 
-        ``stage`` is the recorded (position, velocity) of the frame (``jitter`` layouts).
+        ``stage`` is the frame's recorded stage (``jitter`` layouts).
         """
-        measured, t = self.measure(x, None if stage is None else stage[0])
+        measured, t = self.measure(x, stage)
         center = measured[:3]
-        velocity = stage[1].copy() if self.jitter is not None else x[self.v] if len(self.v) else np.zeros(3)
+        velocity = stage.velocity_um_s.copy() if self.jitter is not None else x[self.v] if len(self.v) else np.zeros(3)
         if self.tilt:
             axis, rate = measured[3:], t[3:, self.d] @ x[self.dv]  # (an F-ordered copy: matmul's numbers depend on the order)
+        elif self.axis_jitter is not None:
+            d = measured[3:]
+            # d = R a: d' = omega x d (a is constant in the gripper)
+            axis, rate = d / math.sqrt(d.dot(d)), np.cross(tilt_rate_to_omega(stage.tilt_rad, stage.tilt_rate_rad_s), d)
         else:
             d = x[self.d]
             axis, rate = d / math.sqrt(d.dot(d)), x[self.dv] if len(self.dv) else np.zeros(3)  # np.linalg.norm's dot
@@ -371,6 +422,9 @@ class _Layout:
 _COMMAND_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(6, 8), np.arange(8, 10), 10, tilt=True)
 #: (offset, jitter, d, d'): b at the recorded stage position plus a constant offset and the position's error
 _STAGE_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(6, 9), np.arange(9, 12), 12, jitter=np.arange(3, 6))
+#: (offset, jitter, a, axis jitter): the same, and b's axis in the gripper turned by the recorded tilts plus their error
+_POSE_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(6, 9), np.arange(0), 12, jitter=np.arange(3, 6),
+                       axis_jitter=np.arange(9, 12))
 #: (p, d): a part that nothing moves (its rates are zero)
 _FIXED_LAYOUT = _Layout(np.arange(0, 3), np.arange(0), np.arange(3, 6), np.arange(0), 6)
 #: (p, p', p'', d, d', d''): the IMM
@@ -462,19 +516,28 @@ def driven_model(config: TrackConfig) -> tuple[np.ndarray, np.ndarray, np.ndarra
     tracker replaces it by what the recording shows, :class:`Tracker`), the
     axis constant-velocity with a fast manoeuvre's acceleration (it only
     keeps the gate open: :class:`TrackStage` reports the IMM's axis).
+    ``driven="stage_pose"``: state (offset, jitter, a, axis jitter) (12): the
+    same, b's axis in the gripper as the fixed model's (a random walk of
+    ``fixed_axis_drift``) and the recorded tilts' error, white of
+    ``stage_tilt_noise_rad`` (replaced as the jitter is).
     """
     dt = config.dt_s
     qp, qd = config.driven_accel_um_s2**2 * _white_accel(dt), config.driven_axis_accel_per_s2**2 * _white_accel(dt)
     if config.driven == "command":
         f, b = _lagged(dt, config.stage_lag_s)
         return _blocks((f, 3), (f, 2)), _blocks((b, 3), (b, 2)), _blocks((qp, 3), (qd, 2))
+    cv, white, jitter = np.array([[1.0, dt], [0.0, 1.0]]), np.zeros((1, 1)), np.full((1, 1), config.stage_noise_um**2)
     if config.driven == "stage_position":
         # the axis here only keeps the gate open for a turning part (a fast manoeuvre's acceleration); the
         # reported axis is the IMM's (TrackStage)
-        cv = np.array([[1.0, dt], [0.0, 1.0]])
-        f = _blocks((np.eye(1), 3), (np.zeros((1, 1)), 3), (cv, 3))
+        f = _blocks((np.eye(1), 3), (white, 3), (cv, 3))
         q_axis = (config.fast_axis_jerk_per_s3 * dt) ** 2 * _white_accel(dt)
-        q = _blocks((qp[:1, :1], 3), (np.full((1, 1), config.stage_noise_um**2), 3), (q_axis, 3))
+        q = _blocks((qp[:1, :1], 3), (jitter, 3), (q_axis, 3))
+        return f, np.zeros((12, 0)), q
+    if config.driven == "stage_pose":
+        f = _blocks((np.eye(1), 3), (white, 3), (np.eye(1), 3), (white, 3))
+        drift = np.full((1, 1), config.fixed_axis_drift**2 * dt)
+        q = _blocks((qp[:1, :1], 3), (jitter, 3), (drift, 3), (np.full((1, 1), config.stage_tilt_noise_rad**2), 3))
         return f, np.zeros((12, 0)), q
     raise ValueError(f"driven_model: expected a driven configuration, got driven={config.driven!r}")
 
@@ -553,6 +616,48 @@ def _switch_matrix(config: TrackConfig, n: int, *, lag: bool) -> np.ndarray:
     return m
 
 
+@dataclass
+class _Spread:
+    """The spread of a residual that is constant between two starts of the track (b's offset from the recorded stage
+    position; b's axis in the gripper), beyond the measurement's own variance.
+
+    Each stretch's count ``n`` and running ``mean`` (Welford's), over all
+    stretches the sum ``m2`` of squared deviations from their means, its
+    degrees of freedom, the count of frames and the sum of the measurement's
+    variance per dimension.  ``dims``: the residual's dimensions that carry
+    the error (a unit axis: the two across it).
+    """
+
+    dims: int
+    n: int = 0
+    mean: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    m2: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    dof: int = 0
+    count: int = 0
+    r_sum: float = 0.0
+
+    def restart(self) -> None:
+        """A new stretch: a new offset (axis) about which the residual spreads."""
+        self.n, self.mean = 0, np.zeros(3)
+
+    def observe(self, e: np.ndarray, r_var: float) -> None:
+        """One frame's residual ``e`` (3,) and its measurement's variance per dimension."""
+        self.n += 1
+        delta = e - self.mean
+        self.mean = self.mean + delta / self.n
+        self.m2 = self.m2 + delta * (e - self.mean)
+        self.dof += self.n > 1
+        self.count += 1
+        self.r_sum += r_var
+
+    def variance(self, prior: float, floor: float) -> float:
+        """The error's variance per dimension that the spread shows, once 10 frames show it (``prior`` before), at
+        least ``floor``."""
+        if self.dof < 9:
+            return prior
+        return max(float(np.sum(self.m2)) / self.dims / self.dof - self.r_sum / self.count, floor)
+
+
 class Tracker:
     """One object's filter: driven by an input (``driven``), the fixed model (``fixed``) or the IMM from images alone.
 
@@ -560,21 +665,22 @@ class Tracker:
     when driven, the input that moved the object since the previous frame).
     With ``keep_history`` it keeps what :func:`smooth` needs (an offline
     run); a closed loop does not.  A fixed track is never ``lost``: without
-    measurements it stays where the part was.  ``jitter_var_um2`` (µm²), if
-    given, is the recorded stage position's error variance at every frame
-    instead of what the frames show as they come (the smoother's re-run).
+    measurements it stays where the part was.  ``jitter_var_um2`` (µm²) and
+    ``tilt_var_rad2`` (rad²), if given, are the recorded stage position's and
+    tilts' error variances at every frame instead of what the frames show as
+    they come (the smoother's re-run).
     """
 
     def __init__(self, config: TrackConfig | None = None, *, driven: bool = False, fixed: bool = False, keep_history: bool = True,
-                 jitter_var_um2: float | None = None, lag_model: bool = True):
+                 jitter_var_um2: float | None = None, tilt_var_rad2: float | None = None, lag_model: bool = True):
         self.config = config or TrackConfig()
-        self._pinned_jitter_var = jitter_var_um2
+        self._pinned = (jitter_var_um2, tilt_var_rad2)
         self.driven = driven and self.config.driven != "none"
         self.fixed = fixed and not self.driven
         self.imm = not (self.driven or self.fixed)
         self.keep_history = keep_history
         if self.driven:
-            self.layout = _COMMAND_LAYOUT if self.config.driven == "command" else _STAGE_LAYOUT
+            self.layout = {"command": _COMMAND_LAYOUT, "stage_position": _STAGE_LAYOUT, "stage_pose": _POSE_LAYOUT}[self.config.driven]
             f, self._b, q = driven_model(self.config)
             self.models = [(f, q)]
         elif self.fixed:
@@ -590,14 +696,12 @@ class Tracker:
         self._filter: KalmanFilter | IMMEstimator | None = None
         self._rejections = 0
         self._coast = 0
-        # the recorded stage (stage_position): this frame's position and velocity, and the spread of
-        # (measured end centre - stage position): this stretch's count and mean (the offset is constant only
-        # between two starts of the track), then over all stretches the sum of squared deviations from their
-        # means, its degrees of freedom, the count and the sum of the measurement variance
-        self._stage = (np.zeros(3), np.zeros(3))
-        self._spread = [0, np.zeros(3), np.zeros(3), 0, 0, 0.0]
+        # the recorded stage (stage_position, stage_pose): this frame's position, tilts and rates; the spreads of
+        # (measured end centre - stage position) and of the measured axis turned into the gripper (stage_pose)
+        self._stage = _NO_STAGE
+        self._spread, self._tilt_spread = _Spread(3), _Spread(2)
         #: after each step: the filtered (x, P), the input's effect B u that led to it, the measurement (z, R)
-        #: it was given (None without one), the recorded stage (position, velocity) and the Q it was predicted with
+        #: it was given (None without one), the recorded stage (:class:`_Recorded`) and the Q it was predicted with
         self.history: list[tuple] = []
         self.statuses: list[str] = []  # the filter's status at each history entry
         self.starts: list[int] = []  # history entries at which the track started or restarted
@@ -610,24 +714,30 @@ class Tracker:
         position) spreads about its mean beyond the measurement, once 10 frames show it (the spread of each
         stretch between two starts about its own mean: a restart may be a new offset); ``stage_noise_um`` squared
         before (at least 1e-6 µm²); the ``jitter_var_um2`` the tracker was built with, if any (the smoother's)."""
-        if self._pinned_jitter_var is not None:
-            return self._pinned_jitter_var
-        _, _, m2, dof, count, r_sum = self._spread
-        if dof < 9:
-            return self.config.stage_noise_um**2
-        return max(float(np.mean(m2)) / dof - r_sum / count, 1e-6)
+        pinned = self._pinned[0]
+        return pinned if pinned is not None else self._spread.variance(self.config.stage_noise_um**2, 1e-6)
+
+    @property
+    def tilt_var_rad2(self) -> float:
+        """The recorded tilts' error variance (rad² per direction across the axis), as :attr:`jitter_var_um2`: what
+        the measured axis turned into the gripper spreads about its mean beyond the measurement; ``stage_tilt_noise_rad``
+        squared before (at least 1e-14 rad²: 0.1 µrad)."""
+        pinned = self._pinned[1]
+        return pinned if pinned is not None else self._tilt_spread.variance(self.config.stage_tilt_noise_rad**2, 1e-14)
 
     def _observe_spread(self, z: np.ndarray, r: np.ndarray) -> None:
-        n, mean, m2, dof, count, r_sum = self._spread
-        e = z[:3] - self._stage[0]
-        n += 1
-        delta = e - mean
-        mean = mean + delta / n
-        self._spread = [n, mean, m2 + delta * (e - mean), dof + (n > 1), count + 1, r_sum + float(np.trace(r[:3, :3])) / 3]
+        self._spread.observe(z[:3] - self._stage.position_um, float(np.trace(r[:3, :3])) / 3)
+        if self.layout.axis_jitter is not None:
+            d = z[3:] / math.sqrt(z[3:].dot(z[3:]))
+            across = float(np.trace(r[3:, 3:]) - d @ r[3:, 3:] @ d)  # the two directions across the axis (not the floor)
+            self._tilt_spread.observe(tilt_rotation(self._stage.tilt_rad).T @ d, across / 2)  # (unit: no spread along it)
 
     def _start(self, z: np.ndarray, r: np.ndarray) -> bool:
-        """(Re)start from a measurement; False when the driven filter's tilts cannot hold its axis (pointing down)."""
+        """(Re)start from a measurement; False when the driven filter's tilts cannot hold its axis (pointing down) or no
+        stage position was recorded yet to measure b's offset from."""
         lay = self.layout
+        if lay.jitter is not None and self._stage is _NO_STAGE:
+            return False
         x0 = np.zeros(self._dim)
         p0 = np.zeros((self._dim, self._dim))
         x0[lay.p] = z[:3]
@@ -635,13 +745,22 @@ class Tracker:
         if lay.jitter is not None:
             # the offset from this frame (its error: the measurement's and the stage's), the stage's error unknown;
             # the spread about a new offset starts again
-            self._spread[:2] = [0, np.zeros(3)]
+            self._spread.restart()
+            self._tilt_spread.restart()
             var = self.jitter_var_um2 * np.eye(3)
-            x0[lay.p] = z[:3] - self._stage[0]
+            x0[lay.p] = z[:3] - self._stage.position_um
             p0[np.ix_(lay.p, lay.p)] = r[:3, :3] + var
             p0[np.ix_(lay.jitter, lay.jitter)] = var
             p0[np.ix_(lay.p, lay.jitter)] = p0[np.ix_(lay.jitter, lay.p)] = -var
-        if lay.tilt:
+        if lay.axis_jitter is not None:
+            # the measured axis turned back into the gripper (its error: the measurement's and the tilts'), as the offset
+            rotation, var = tilt_rotation(self._stage.tilt_rad), self.tilt_var_rad2
+            x0[lay.d] = rotation.T @ z[3:]
+            p0[np.ix_(lay.d, lay.d)] = rotation.T @ (r[3:, 3:] + var * np.eye(3)) @ rotation
+            p0[np.ix_(lay.axis_jitter, lay.axis_jitter)] = var * np.eye(3)
+            p0[np.ix_(lay.d, lay.axis_jitter)] = -var * rotation.T
+            p0[np.ix_(lay.axis_jitter, lay.d)] = -var * rotation
+        elif lay.tilt:
             if not z[5] > 0:
                 return False
             x0[lay.d] = tilt_from_axis(z[3:] / np.linalg.norm(z[3:]))
@@ -677,8 +796,10 @@ class Tracker:
         """Predict one step (with the driven filter's input ``u``; none: zeros)."""
         if not self.imm:
             if self.layout.jitter is not None:
-                j = self.layout.jitter
-                self._filter.Q[j, j] = self.jitter_var_um2
+                q, lay = self._filter.Q, self.layout
+                q[lay.jitter, lay.jitter] = self.jitter_var_um2
+                if lay.axis_jitter is not None:
+                    q[lay.axis_jitter, lay.axis_jitter] = self.tilt_var_rad2
                 self._filter.predict()
                 return
             self._filter.predict(u=np.zeros(self._b.shape[1]) if u is None else u)
@@ -696,7 +817,7 @@ class Tracker:
         and the last filter's predicted measurement and Jacobian (for :meth:`_update`)."""
         best = math.inf
         for kf in self._filters():
-            hx, h = self.layout.measure(kf.x, self._stage[0])
+            hx, h = self.layout.measure(kf.x, self._stage)
             y = z - hx
             best = min(best, float(y @ _solve(self.layout.project(h, kf.P) + r, y)))
         return best, (hx, h)
@@ -716,7 +837,7 @@ class Tracker:
                 self._update(z, r, linearised)
             return nis
         kf = self._filter
-        self._update(z, r, self.layout.measure(kf.x, self._stage[0]))
+        self._update(z, r, self.layout.measure(kf.x, self._stage))
         nis = float(kf.y @ kf.SI @ kf.y)
         if not nis <= self.config.gate:
             kf.x, kf.P = kf.x_prior.copy(), kf.P_prior.copy()
@@ -789,7 +910,8 @@ class Tracker:
             The driven filter's input (:func:`driven_model`): the velocity
             (µm/s) and tilt rates (rad/s) the stage was commanded over the
             interval since the previous frame, or the stage position recorded
-            at this frame (µm; without one, the last).  Ignored by the IMM.
+            at this frame (µm; ``stage_pose``: followed by its tilts, rad;
+            without one, the last).  Ignored by the IMM.
 
         Returns
         -------
@@ -813,8 +935,7 @@ class Tracker:
             d = d / math.sqrt(d.dot(d))  # np.linalg.norm's dot
             r[3:, 3:] += self.config.axis_floor * (d[:, None] * d)  # np.outer's product
         if self.layout.jitter is not None and u is not None:
-            position = u
-            self._stage = (position, (position - self._stage[0]) / self.config.dt_s if self.history else np.zeros(3))
+            self._stage = self._recorded(u)
             u = None
         if self._filter is None:
             if not has or not self._start(z, r):
@@ -844,6 +965,15 @@ class Tracker:
         restarted = status == "restarted"
         return self._record(status, nis, None if restarted else u, (z, r) if has else None, start=restarted)
 
+    def _recorded(self, u: np.ndarray) -> _Recorded:
+        """The recorded stage of this frame from its position (and tilts) ``u``, the rates from the frame before."""
+        dt, last, first = self.config.dt_s, self._stage, not self.history
+        position, tilt = u[:3], u[3:] if len(u) > 3 else None
+        rate = None
+        if tilt is not None:
+            rate = np.zeros(2) if first or last.tilt_rad is None else (tilt - last.tilt_rad) / dt
+        return _Recorded(position, np.zeros(3) if first else (position - last.position_um) / dt, tilt, rate)
+
     def _record(self, status: str, nis: float, u: np.ndarray | None, measurement, *, start: bool = False) -> TrackEstimate:
         """The step's estimate (and, with ``keep_history``, its history entry); ``u`` the input the step was predicted
         with (None: none, or the filter (re)started)."""
@@ -863,11 +993,13 @@ def _estimate_of(lay: _Layout, x, p, status, nis, coast, stage) -> TrackEstimate
 
 
 def _refiltered(tracker: Tracker, part: list, statuses: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The forward pass over one stretch of a stage-position track again, with the recorded position's error variance
-    the whole recording shows (the first frames were filtered with ``stage_noise_um``, before any showed it) and the
+    """The forward pass over one stretch of a stage-position track again, with the recorded position's and tilts' error
+    variances the whole recording shows (the first frames were filtered with ``stage_noise_um`` and
+    ``stage_tilt_noise_rad``, before any showed them) and the
     forward pass's own decisions (started, updated, only predicted): each step's (x, P) and the Q it was predicted with.
     """
-    rerun = Tracker(tracker.config, driven=True, keep_history=False, jitter_var_um2=tracker.jitter_var_um2)
+    rerun = Tracker(tracker.config, driven=True, keep_history=False, jitter_var_um2=tracker.jitter_var_um2,
+                    tilt_var_rad2=tracker.tilt_var_rad2)
     xs, ps, qs = [], [], []
     for h, status in zip(part, statuses):
         rerun._stage = h[4]
@@ -876,7 +1008,7 @@ def _refiltered(tracker: Tracker, part: list, statuses: list[str]) -> tuple[np.n
         else:
             rerun._predict(None)
             if status == "ok":  # the stage layout is linear: its Jacobian at the prediction is the update's
-                rerun._update(*h[3], rerun.layout.measure(rerun._filter.x, rerun._stage[0]))
+                rerun._update(*h[3], rerun.layout.measure(rerun._filter.x, rerun._stage))
         xs.append(rerun._filter.x.copy())
         ps.append(rerun._filter.P.copy())
         qs.append(rerun._filter.Q.copy())
@@ -988,7 +1120,8 @@ class TrackStage:
     ``commanded`` state of the previous step's ``/stage``,
     :attr:`pipeline.loop.Step.previous`); ``stage_position`` takes the
     recorded stage position (a ``/stage`` message with status ``recorded``
-    in the step itself).  a's filter is the fixed model with ``a_fixed``,
+    in the step itself), ``stage_pose`` its position and tilts (a message
+    without tilts counts as none).  a's filter is the fixed model with ``a_fixed``,
     the IMM without.  Parameters: the fields of :class:`TrackParams`.
 
     A filtered pose keeps its value while the filter only predicts; its
@@ -1018,9 +1151,13 @@ class TrackStage:
                 return None
             c = stage.commanded
             return np.array(c.velocity_um_s + (c.tilt_rate_rad_s or (0.0, 0.0)))  # a message's tuples of floats
-        if self.config.driven == "stage_position":
+        if self.config.driven in ("stage_position", "stage_pose"):
             stage = step.messages.get("/stage")
-            return None if stage is None or stage.status != "recorded" else np.asarray(stage.actual.position_um, float)
+            if stage is None or stage.status != "recorded":
+                return None
+            if self.config.driven == "stage_position":
+                return np.array(stage.actual.position_um)  # a message's tuple of floats
+            return None if stage.actual.tilt_rad is None else np.array(stage.actual.position_um + stage.actual.tilt_rad)
         return None
 
     def __call__(self, step) -> PosesMessage | None:

@@ -3,7 +3,7 @@
 ::
 
     calibration.json   the scenario's calibration
-    frames.csv         t_ns,cam_i,cam_j[,stage_x_um,stage_y_um,stage_z_um]
+    frames.csv         t_ns,cam_i,cam_j[,stage_x_um,stage_y_um,stage_z_um[,stage_tilt_x_rad,stage_tilt_y_rad]]
     cam_i/000000.png   8- or 16-bit grey (a 12-bit sensor: 0..4095 in 16 bits); .jpg with ``[output] format = "jpeg"``
     cam_j/000000.png
     meta.json          objects' diameters and lengths, scenario, frame rate, image size
@@ -27,7 +27,8 @@ from tqdm import tqdm
 
 from calibration import save_calibration
 from microservo import __version__
-from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS, TRUTH_COLUMNS
+from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
+from pipeline.motion_stage import tilt_from_axis
 from synth_images._render import CAMERAS, render_pair
 from synth_images._scenario import Scenario
 
@@ -105,6 +106,8 @@ def write_recording(scenario: Scenario, out_dir, *, force: bool = False, progres
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
 
     stage = scenario.trajectory.record_stage
+    # the tilt stage holds an axis pointing up (and so does every slerp between two such waypoints)
+    tilts = stage and all(w.axis[2] > 0 for w in scenario.trajectory.waypoints)
     output = scenario.output
     params = [cv2.IMWRITE_JPEG_QUALITY, output.jpeg_quality] if output.format == "jpeg" else list(PNG_WRITE_PARAMS)
     times = run.frame_times_ns()
@@ -116,7 +119,7 @@ def write_recording(scenario: Scenario, out_dir, *, force: bool = False, progres
         ThreadPoolExecutor(max_workers=2, thread_name_prefix="png") as writers,
     ):
         w_frames, w_truth, w_views = csv.writer(f_frames), csv.writer(f_truth), csv.writer(f_views)
-        w_frames.writerow(FRAMES_COLUMNS + (STAGE_COLUMNS if stage else ()))
+        w_frames.writerow(FRAMES_COLUMNS + (STAGE_COLUMNS if stage else ()) + (STAGE_TILT_COLUMNS if tilts else ()))
         w_truth.writerow(TRUTH_COLUMNS)
         w_views.writerow(TRUTH_VIEWS_HEADER)
         pending = deque()
@@ -143,6 +146,8 @@ def write_recording(scenario: Scenario, out_dir, *, force: bool = False, progres
                 for name, img in zip(names, (pair.image_i, pair.image_j))
             ]
             frame_row = [t_ns, *names] + ([_num(c) for c in commanded] if stage else [])
+            if tilts:
+                frame_row += [_num(c) for c in tilt_from_axis(scenario.trajectory.pose_at(k / run.frame_rate_hz)[1])]
             truth_rows = [
                 [t_ns, name, *map(_num, part.end_center_um), *map(_num, part.axis), _num(part.diameter_um)]
                 for name, part in (("a", scene.a), ("b", scene.b))

@@ -19,9 +19,11 @@ with the gripper and the platform in the picture:
 
 The frames run through the loop's ``extract``, ``reconstruct`` and ``track``
 stages, and the track's smoother, with ONE setting of the track
-(:class:`pipeline.track.TrackConfig`'s defaults) three ways: from the images
-alone (the IMM), with the stage's commands known (as in ``servo``) and with
-its positions recorded (as in ``process`` with stage columns).  Printed with
+(:class:`pipeline.track.TrackConfig`'s defaults) four ways: from the images
+alone (the IMM), with the stage's commands known (as in ``servo``), with
+its positions recorded (as in ``process`` with stage columns: b's axis from
+the images alone, held to their targets) and with its positions and tilts
+recorded (stage and tilt columns).  Printed with
 their targets: the raw (per-frame) RMS errors of the end centre, the axis
 direction and the diameter over the moving sequences (and by tilt); the
 filtered and smoothed errors of a standing part, a steady move and an
@@ -56,7 +58,7 @@ TARGET_POSITION_UM = 0.5
 TARGET_AXIS_DEG = 0.05
 TARGET_DIAMETER_UM = 0.5
 #: Issue 12's targets as fractions of the raw error: (filtered, smoothed) per motion, from the images alone and with
-#: the stage known (commands or recorded positions); the mean signed error along the motion (µm, filtered).
+#: the stage known (commands or recorded positions and tilts); the mean signed error along the motion (µm, filtered).
 TARGETS_IMAGES = {"standing": (0.6, 0.4), "steady": (0.6, 0.4), "accelerating": (1.0, 0.6)}
 TARGETS_STAGE = {"standing": (0.6, 0.4), "steady": (0.6, 0.4), "accelerating": (0.6, 0.4)}
 TARGET_LAG_UM = 0.1
@@ -138,7 +140,7 @@ def _stage_path(start, goal, tilt0, tilt1, frames: int, motion: str):
         reading = stage.read_state()
         t_ns = int(round(k * 1e9 / FRAME_RATE_HZ))
         commanded = StageState(accepted.pose.position_um, accepted.velocity[:3], accepted.pose.tilt_rad, accepted.velocity[3:])
-        recorded = StageState(reading.pose.position_um, (0.0, 0.0, 0.0))
+        recorded = StageState(reading.pose.position_um, (0.0, 0.0, 0.0), reading.pose.tilt_rad)
         messages.append((StageMessage(t_ns, k, "ok", commanded, commanded), StageMessage(t_ns, k, "recorded", recorded, recorded)))
     return poses, messages, np.array(response)
 
@@ -229,8 +231,14 @@ def _measure(seq: Sequence, seed: int):
     return raw, blocked
 
 
-#: The three ways the bench runs the track: what drives b's filter, and the /stage message it is given per frame.
-FILTERS = {"images alone": ("none", None), "commands known": ("command", 0), "stage positions recorded": ("stage_position", 1)}
+#: The ways the bench runs the track: what drives b's filter, and the /stage message it is given per frame.
+FILTERS = {"images alone": ("none", None), "commands known": ("command", 0), "stage positions recorded": ("stage_position", 1),
+           "stage poses recorded": ("stage_pose", 1)}
+#: Each way's targets of its (position, axis) rows (and a servo run's fixed model's): the stage's recorded positions
+#: know b's end centre, not its axis (which comes from the images alone there)
+TARGETS = {"images alone": (TARGETS_IMAGES, TARGETS_IMAGES), "commands known": (TARGETS_STAGE, TARGETS_STAGE),
+           "stage positions recorded": (TARGETS_STAGE, TARGETS_IMAGES), "stage poses recorded": (TARGETS_STAGE, TARGETS_STAGE),
+           "fixed model": (TARGETS_STAGE, TARGETS_STAGE)}
 
 
 def _track(raw: list, driven: str, stage: list | None = None, which: int | None = None):
@@ -250,7 +258,7 @@ def _track(raw: list, driven: str, stage: list | None = None, which: int | None 
     for k, m in enumerate(raw):
         previous = {"/stage": stage[k - 1][which]} if driven == "command" and k > 0 else {}
         step = Step(m.frame, m.t_ns, {"/pose/raw": m}, previous)
-        if driven == "stage_position":
+        if driven in ("stage_position", "stage_pose"):
             step = step.with_message("/stage", stage[k][which])
         filtered.append(track(step))
     return filtered, track.smoothed()
@@ -422,8 +430,9 @@ def run(args) -> int:
     return 0
 
 
-def _ratio_rows(rows: list, label: str, targets: dict, motions=MOTIONS) -> list[list]:
-    """One table row per (motion, position/axis): raw RMS, filtered and smoothed ratios with targets and the oracle's."""
+def _ratio_rows(rows: list, label: str, motions=MOTIONS) -> list[list]:
+    """One table row per (motion, position/axis): raw RMS, filtered and smoothed ratios with targets (:data:`TARGETS`)
+    and the oracle's."""
     out = []
     for motion in motions:
         sel = [r for r in rows if r["motion"] == motion and r.get(("filtered", label)) and r.get(("smoothed", label))]
@@ -438,7 +447,7 @@ def _ratio_rows(rows: list, label: str, targets: dict, motions=MOTIONS) -> list[
             osm = _rms(r[("smoothed", "oracle")][idx] for r in oracle) / _rms(r["raw"][idx] for r in oracle) if oracle else math.nan
             signed = [r[("signed", label)] for r in sel if ("signed", label) in r] if idx == 0 else []
             lag = float(np.mean(signed)) if signed else math.nan
-            tf, ts = targets[motion]
+            tf, ts = TARGETS[label][idx][motion]
             out.append([f"{label}: {motion}, {what}", raw, f, tf, _verdict(f, tf), of, sm, ts, _verdict(sm, ts), osm,
                         lag, TARGET_LAG_UM if signed else "", _verdict(abs(lag), TARGET_LAG_UM) if signed else ""])
     return out
@@ -452,7 +461,7 @@ def _print_ratios(title: str, rows: list) -> None:
 
     table = []
     for label in FILTERS:
-        table += _ratio_rows(rows, label, TARGETS_IMAGES if label == "images alone" else TARGETS_STAGE)
+        table += _ratio_rows(rows, label)
     print_table(title, _RATIO_HEADER, table)
     print("  (raw RMS in um and deg; lag: the mean signed error of the filter along the motion, um; the stage rows are b's)")
 
@@ -468,7 +477,7 @@ def _judge_servo_log(path) -> int:
     push) or steady.  Each part is judged as its filter knew it: a fixed to
     the platform (``track.a_fixed``: its commands are known, all zero) or
     from the images alone, b by the run's ``track.driven`` (the commands,
-    the recorded stage positions, or the images alone) and that row's targets.
+    the recorded stage positions (and tilts), or the images alone) and that row's targets.
     """
     from pipeline.log import open_run
     from pipeline.loop import stage as registry_stage
@@ -512,8 +521,8 @@ def _judge_servo_log(path) -> int:
 
     a_rows = [r for r in rows if r["name"] == "a"]
     b_rows = [r for r in rows if r["name"] == "b"]
-    a_table = _ratio_rows(a_rows, labels["a"], TARGETS_STAGE if a_fixed else TARGETS_IMAGES, ("standing",))
-    b_table = _ratio_rows(b_rows, b_label, TARGETS_IMAGES if b_label == "images alone" else TARGETS_STAGE)
+    a_table = _ratio_rows(a_rows, labels["a"], ("standing",))
+    b_table = _ratio_rows(b_rows, b_label)
     for row in a_table:
         row[0] = row[0].replace(f"{labels['a']}: standing", f"a (standing, {labels['a']})")
     for row in b_table:

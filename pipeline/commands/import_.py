@@ -42,7 +42,7 @@ def run(args) -> int:
     from calibration import save_calibration
     from microservo import __version__
     from microservo.errors import SourceError
-    from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS
+    from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS, STAGE_TILT_COLUMNS
     from pipeline.commands._sources import given_diameters, nothing_usable, open_source_of
     from pipeline.commands.process import print_problems
 
@@ -59,7 +59,8 @@ def run(args) -> int:
         problems, written, read = [], 0, 0
         with open(out / "frames.csv", "w", newline="", encoding="utf-8") as f:
             rows = csv.writer(f)
-            rows.writerow(FRAMES_COLUMNS + (STAGE_COLUMNS if description.has_stage else ()))
+            tilts = description.has_stage_tilt
+            rows.writerow(FRAMES_COLUMNS + (STAGE_COLUMNS if description.has_stage else ()) + (STAGE_TILT_COLUMNS if tilts else ()))
             for frame in tqdm(source.frames(), total=description.pairs, unit="frame", desc="import", disable=args.quiet):
                 read += 1
                 if frame.status != "ok":
@@ -72,6 +73,7 @@ def run(args) -> int:
                     elif not cv2.imwrite(str(out / name), image, list(PNG_WRITE_PARAMS)):
                         raise OSError(f"{out / name}: could not be written")
                 stage = [repr(float(c)) for c in frame.stage_um] if description.has_stage else []
+                stage += [repr(float(c)) for c in frame.stage_tilt_rad] if tilts else []
                 rows.writerow([frame.t_ns, *names, *stage])
                 written += 1
         diameters = {name: d for name, (d, _) in given_diameters(args, description).items()}

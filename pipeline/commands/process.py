@@ -27,9 +27,9 @@ median of the measured ones), the ``raw_*`` columns the per-frame
 reconstruction, ``status`` the per-frame status (``ok`` or why there is no
 measurement).  The track's sample time is the recording's frame interval;
 b's filter takes the recorded stage positions where frames.csv has them
-(:mod:`pipeline.track`, ``driven="stage_position"``; each such frame's step
-carries them as a ``/stage`` message with status ``recorded``), the IMM
-from the images alone otherwise.  ``--image-every N`` logs the
+(:mod:`pipeline.track`, ``driven="stage_position"``; with the tilt columns
+too, ``"stage_pose"``; each such frame's step carries them as a ``/stage``
+message with status ``recorded``), the IMM from the images alone otherwise.  ``--image-every N`` logs the
 images of every N-th frame only (all frames are extracted from).
 
 Bad frames lose nothing else: a missing image file (``missing_frame``), an
@@ -81,7 +81,7 @@ def process_config(description, calibration, diameters_um: dict) -> dict:
     (recorded as the configuration's ``source``), ``diameters_um`` the
     diameters by object (an unknown one left out).  The track's sample time
     is the source's frame interval; b's filter is driven by the recorded
-    stage positions when the frames carry them.
+    stage positions (and tilts) when the frames carry them.
     """
     from calibration import calibration_to_dict
     from pipeline.loop import effective_config
@@ -89,11 +89,12 @@ def process_config(description, calibration, diameters_um: dict) -> dict:
     cal = calibration_to_dict(calibration)
     diameters = {f"diameter_{name}_um": diameters_um.get(name) or 0.0 for name in ("a", "b")}
     dt_s = frame_interval_s(description)
+    driven = "stage_pose" if description.has_stage_tilt else "stage_position" if description.has_stage else "none"
     return effective_config({
         "source": description.to_config(),
         "extract": {"calibration": cal, **diameters},
         "reconstruct": {"calibration": cal, **diameters},
-        "track": {"dt_s": dt_s, "keep_history": True, "driven": "stage_position" if description.has_stage else "none"},
+        "track": {"dt_s": dt_s, "keep_history": True, "driven": driven},
     })
 
 
@@ -201,8 +202,8 @@ def source_steps(frames, truth: dict, *, skipped: list | None = None):
             messages = {f"/cam_{cam}/features": FeaturesMessage(t_ns, k, features) for cam in ("i", "j")}
         if t_ns in truth:
             messages["/truth"] = PosesMessage(t_ns, k, truth[t_ns])
-        if frame.stage_um is not None:  # b's filter takes the recorded stage position (pipeline.track)
-            position = StageState(frame.stage_um, (0.0, 0.0, 0.0))
+        if frame.stage_um is not None:  # b's filter takes the recorded stage position and tilts (pipeline.track)
+            position = StageState(frame.stage_um, (0.0, 0.0, 0.0), frame.stage_tilt_rad)
             messages["/stage"] = StageMessage(t_ns, k, "recorded", position, position)
         yield Step(k, t_ns, messages), frame
 

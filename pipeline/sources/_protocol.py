@@ -46,6 +46,9 @@ class Frame:
     stage_um : ndarray (3,) or None
         The stage's position of b's end centre (µm, world) when the source
         records it (a calibration recording).
+    stage_tilt_rad : ndarray (2,) or None
+        The stage's tilts (theta_x, theta_y) of b's axis (rad,
+        :mod:`pipeline.motion_stage`) when the source records them.
     """
 
     index: int
@@ -57,6 +60,7 @@ class Frame:
     png_i: bytes | None = None
     png_j: bytes | None = None
     stage_um: np.ndarray | None = None
+    stage_tilt_rad: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,8 @@ class SourceDescription:
         recordings only).
     has_stage : bool
         Whether the frames carry stage positions (:attr:`Frame.stage_um`).
+    has_stage_tilt : bool
+        Whether they also carry the stage's tilts (:attr:`Frame.stage_tilt_rad`).
     warnings : tuple of str
         Problems that cost no frame (a broken optional file, a clock that
         disagrees).
@@ -130,6 +136,7 @@ class SourceDescription:
     diameters_um: dict[str, float] = field(default_factory=dict)
     truth: tuple = ()
     has_stage: bool = False
+    has_stage_tilt: bool = False
     warnings: tuple[str, ...] = ()
 
     def lines(self) -> list[str]:

@@ -50,6 +50,25 @@ def test_a_clean_recording_reads_back(rec):
     assert frames[2].t_ns == 200_000_000
 
 
+def test_the_tilt_columns_come_with_the_stage_columns_or_not_at_all(rec):
+    rows = _rows(rec)
+    header = rows[0]
+    assert header[-2:] == ["stage_tilt_x_rad", "stage_tilt_y_rad"]  # b upright: the renderer writes its zero tilts
+    rows[3][header.index("stage_tilt_y_rad")] = "-0.125"
+    _write_rows(rec, rows)
+    r = open_recording(rec)
+    assert r.has_stage_tilt and [f.status for f in r.frames] == ["ok"] * 5
+    assert r.frames[2].stage_tilt_rad.tolist() == [0.0, -0.125] and read_frame(r, r.frames[2]).stage_tilt_rad.tolist() == [0.0, -0.125]
+    # one tilt column is no tilts: the positions stay
+    _write_rows(rec, [row[:-1] for row in rows])
+    r = open_recording(rec)
+    assert r.has_stage and not r.has_stage_tilt and all(f.stage_tilt_rad is None and f.status == "ok" for f in r.frames)
+    # tilt columns without the position columns are no stage
+    _write_rows(rec, [row[:3] + row[-2:] for row in rows])
+    r = open_recording(rec)
+    assert not r.has_stage and not r.has_stage_tilt and all(f.stage_um is None and f.stage_tilt_rad is None for f in r.frames)
+
+
 def test_a_stage_cell_that_is_nan_or_text_skips_its_row_and_names_it(rec):
     # a camera program writes "nan" when the stage did not answer; float() takes it, the stage position is none
     rows = _rows(rec)
@@ -69,7 +88,7 @@ def test_each_bad_frame_gets_its_own_status(rec):
     (rec / rows[2][2]).write_bytes(b"not a png at all")  # frame 1: unreadable
     cv2.imwrite(str(rec / rows[3][1]), np.zeros((10, 12), np.uint8))  # frame 2: wrong size
     rows[4][0] = rows[3][0]  # frame 3: same timestamp as frame 2
-    rows.append(["abc", rows[5][1], rows[5][2], "0", "0", "0"])  # frame 5: bad t_ns
+    rows.append(["abc", *rows[5][1:]])  # frame 5: bad t_ns
     _write_rows(rec, rows)
     r = open_recording(rec)
     statuses = [read_frame(r, e).status for e in r.frames]

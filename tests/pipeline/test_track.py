@@ -46,6 +46,8 @@ def floored(r, z):
 H_STAGE = np.zeros((6, 12))
 H_STAGE[0:3, 0:3] = H_STAGE[0:3, 3:6] = np.eye(3)  # end centre = stage position + offset + the position's error
 H_STAGE[3:6, 6:9] = np.eye(3)
+H_POSE = H_STAGE.copy()
+H_POSE[3:6, 9:12] = np.eye(3)  # axis = the stage's rotation (set per frame) of the gripper's axis + the tilts' error
 
 
 def test_the_stage_position_filter_equals_procedural_filterpy():
@@ -66,25 +68,35 @@ def test_the_stage_position_filter_equals_procedural_filterpy():
     assert trk.history[-1][5][3, 3] == pytest.approx(1e-6)
 
 
-def test_the_driven_smoother_is_the_batch_least_squares_solution():
+@pytest.mark.parametrize("tilted", [False, True])
+def test_the_driven_smoother_is_the_batch_least_squares_solution(tilted):
     # independent reference: the MAP trajectory of the linear-Gaussian model in one dense solve.  Unknowns: x_0 ~ N(start)
     # and each step's process noise a_k ~ N(0, I) with x_{k+1} = F x_k + G_k a_k, G_k G_k^T = Q_k (Q_k has rank < 12:
-    # the white acceleration has rank 1 per coordinate), z_k = H x_k + (s_k, 0) + v, v ~ N(0, R).
-    # The smoother's model has one variance of the stage's position error over the whole recording, the one the
-    # recording shows (the tracker's at the end): in the start prior and in every Q_k
-    cfg = TrackConfig(driven="stage_position")
+    # the white acceleration has rank 1 per coordinate), z_k = H_k x_k + (s_k, 0) + v, v ~ N(0, R).
+    # The smoother's model has one variance of the stage's position error (and of its tilts') over the whole recording,
+    # the one the recording shows (the tracker's at the end): in the start prior and in every Q_k
+    cfg = TrackConfig(driven="stage_pose" if tilted else "stage_position")
     trk = Tracker(cfg, driven=True)
-    n, dim = 25, 12
+    n = 25
     stage, _, zp, zd = recorded_positions(n, seed=2, jitter_um=0.05)
+    tilts, rotations, d_true, _ = recorded_tilts(n, seed=2)
+    if tilted:  # a stage whose tilts are off by 1e-5 rad, well below the prior's 1e-4
+        zd = d_true + np.random.default_rng(2).normal(0, 1e-5, (n, 3)) + np.random.default_rng(3).normal(0, SIGMA_AXIS, (n, 3))
     for k in range(n):
-        trk.step(zp[k], zd[k], R, u=stage[k])
+        trk.step(zp[k], zd[k], R, u=np.concatenate([stage[k], tilts[k]]) if tilted else stage[k])
     f, _, _ = driven_model(cfg)
+    dim = len(f)
     n_theta = dim * n
     var, prior_var = trk.jitter_var_um2, cfg.stage_noise_um**2
     assert var < 0.1 * prior_var  # the recording shows a far better stage than the prior: the case that matters
-    jitter = np.arange(3, 6)
+    jitter, axis_jitter = np.arange(3, 6), np.arange(9, 12)
     x0, p0 = trk.history[0][0], trk.history[0][1].copy()
     p0[:6, :6] += (var - prior_var) * np.block([[np.eye(3), -np.eye(3)], [-np.eye(3), np.eye(3)]])  # offset, jitter
+    if tilted:
+        tilt_var, tilt_prior = trk.tilt_var_rad2, cfg.stage_tilt_noise_rad**2
+        assert tilt_var < 0.1 * tilt_prior
+        r0 = rotations[0]
+        p0[6:, 6:] += (tilt_var - tilt_prior) * np.block([[np.eye(3), -r0.T], [-r0, np.eye(3)]])  # axis, axis jitter
     a_map = np.zeros((dim, n_theta))
     a_map[:, :dim] = np.eye(dim)
     vals, vecs = np.linalg.eigh(p0)
@@ -96,29 +108,36 @@ def test_the_driven_smoother_is_the_batch_least_squares_solution():
     for k in range(1, n):
         q = trk.history[k][5].copy()
         q[jitter, jitter] = var
+        if tilted:
+            q[axis_jitter, axis_jitter] = tilt_var
         vals, vecs = np.linalg.eigh(q)
         a_map = f @ a_map
         a_map[:, dim * k : dim * (k + 1)] += vecs * np.sqrt(np.clip(vals, 0.0, None))
         maps.append(a_map.copy())
         z = np.concatenate([zp[k], zd[k]])
         w = np.linalg.inv(np.linalg.cholesky(floored(R, z)))
-        rows.append(w @ H_STAGE @ a_map)
+        h = H_POSE.copy() if tilted else H_STAGE
+        if tilted:
+            h[3:6, 6:9] = rotations[k]
+        rows.append(w @ h @ a_map)
         rhs.append(w @ (z - np.concatenate([stage[k], np.zeros(3)])))
     theta = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
     batch = np.array([a @ theta for a in maps])
     smoothed = smooth(trk)
     np.testing.assert_allclose([s.end_center_um for s in smoothed], stage + batch[:, 0:3] + batch[:, 3:6], atol=1e-7)
-    np.testing.assert_allclose([s.axis for s in smoothed], batch[:, 6:9] / np.linalg.norm(batch[:, 6:9], axis=1)[:, None], atol=1e-9)
+    axis = np.einsum("kij,kj->ki", rotations, batch[:, 6:9]) + batch[:, 9:12] if tilted else batch[:, 6:9]
+    np.testing.assert_allclose([s.axis for s in smoothed], axis / np.linalg.norm(axis, axis=1)[:, None], atol=1e-9)
 
 
-def run_recorded(stage, zp, zd, **params):
-    """b's smoothed end centres from a TrackStage fed the recorded stage positions as /stage (process's way)."""
+def run_recorded(stage, zp, zd, tilts=None, **params):
+    """b's filtered and smoothed poses from a TrackStage fed the recorded stage positions (and tilts) as /stage
+    (process's way)."""
     track = TrackStage(keep_history=True, **params)
     a = ObjectPose((0, 0, -3000), (0, 0, -1), 985.0, "ok", R.ravel())
     filtered = []
     for k in range(len(zp)):
         b = ObjectPose(zp[k], zd[k], 985.0, "ok", R.ravel())
-        position = StageState(stage[k], (0.0, 0.0, 0.0))
+        position = StageState(stage[k], (0.0, 0.0, 0.0), None if tilts is None else tilts[k])
         messages = {"/pose/raw": PosesMessage(k * 20_000_000, k, {"a": a, "b": b}),
                     "/stage": StageMessage(k * 20_000_000, k, "recorded", position, position)}
         filtered.append(track(Step(k, k * 20_000_000, messages)).objects["b"])
@@ -540,3 +559,82 @@ def test_the_filters_inverse_and_the_gates_solve_are_numpys_to_the_bit():
         _inverse(singular)
     with pytest.raises(np.linalg.LinAlgError):
         _solve(singular, np.ones(6))
+
+
+def recorded_tilts(n, seed):
+    """A stage tilting about, its recorded tilts, and b's true and measured axis: the gripper's axis (a mount error
+    off the stage's z) turned by the stage's rotation, written with scipy (R_y(theta_y) R_x(theta_x): intrinsic YX)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(seed)
+    tilts = np.cumsum(rng.normal(0.0, 0.004, (n, 2)), axis=0) + [0.1, -0.05]  # a 0.2 deg step per frame at random
+    gripper_axis = np.array([0.01, -0.02, 1.0]) / np.linalg.norm([0.01, -0.02, 1.0])
+    rotations = Rotation.from_euler("YX", tilts[:, ::-1]).as_matrix()
+    d = rotations @ gripper_axis
+    return tilts, rotations, d, d + rng.normal(0, SIGMA_AXIS, (n, 3))
+
+
+def axis_rms_ratio(estimates, d, zd):
+    e = np.array([m.axis for m in estimates]) - d
+    raw = zd / np.linalg.norm(zd, axis=1)[:, None] - d
+    return np.sqrt(np.mean(np.sum(e**2, axis=1)) / np.mean(np.sum(raw**2, axis=1)))
+
+
+def test_the_stage_position_filter_with_tilts_equals_procedural_filterpy_with_the_rotated_axis():
+    cfg = TrackConfig(driven="stage_pose")
+    trk = Tracker(cfg, driven=True)
+    stage, _, zp, _ = recorded_positions(60, seed=1)
+    tilts, rotations, _, zd = recorded_tilts(60, seed=1)
+    for k in range(60):
+        trk.step(zp[k], zd[k], R, u=np.concatenate([stage[k], tilts[k]]))
+    f, _, _ = driven_model(cfg)
+    x, p = trk.history[0][0], trk.history[0][1]
+    np.testing.assert_allclose(x[6:9], rotations[0].T @ zd[0], rtol=1e-12)  # the start: the axis turned into the gripper
+    for k in range(1, 60):
+        z = np.concatenate([zp[k], zd[k]])
+        h = H_POSE.copy()
+        h[3:6, 6:9] = rotations[k]  # the measured axis is the stage's rotation of the gripper's axis, plus the tilts' error
+        x, p = predict(x, p, f, trk.history[k][5])
+        x, p = update(x, p, z - np.concatenate([stage[k], np.zeros(3)]), floored(R, z), h)
+        np.testing.assert_allclose(trk.history[k][0], x, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(trk.history[k][1], p, rtol=1e-9, atol=1e-15)
+    # the gripper's axis is constant up to a random walk of fixed_axis_drift per square root of a second
+    np.testing.assert_allclose(trk.history[-1][5][6:9, 6:9], cfg.fixed_axis_drift**2 * DT * np.eye(3), rtol=1e-12)
+
+
+def test_recorded_tilts_make_b_s_axis_far_better_than_the_images_alone():
+    stage, p, zp, _ = recorded_positions(80, seed=3)
+    tilts, _, d, zd = recorded_tilts(80, seed=3)
+    filtered, smoothed = run_recorded(stage, zp, zd, tilts=tilts, driven="stage_pose")
+    images_f, images_s = run_recorded(stage, zp, zd, tilts=tilts, driven="stage_position")  # the axis from the images alone
+    # the stage turns b by 0.2 deg per frame at random: from images alone the axis filter must follow it; with the
+    # tilts, b's axis is the stage's rotation of one constant axis that every frame measures
+    assert axis_rms_ratio(filtered, d, zd) <= 0.6 and axis_rms_ratio(smoothed, d, zd) <= 0.4  # issue 12's targets
+    assert axis_rms_ratio(images_f, d, zd) > 0.9
+    assert all(m.status == "ok" for m in filtered)
+    # the reported axis rate is the stage's turning of it, from the recorded tilts' backward differences: against the
+    # truth's backward differences (1 %: the turn's curvature over one step)
+    rates = np.array([m.axis_rate_per_s for m in smoothed[1:]])
+    np.testing.assert_allclose(rates, np.diff(d, axis=0) / DT, atol=0.01 * np.abs(np.diff(d, axis=0) / DT).max())
+
+
+def test_tilts_that_are_worse_than_the_images_are_not_rejected_and_add_nothing():
+    # tilts off by 2e-4 rad per frame (a worn goniometer) against 5e-6 rad axis measurements: the spread of the axis in
+    # the gripper shows the tilts' error, and b's axis follows the images
+    stage, p, zp, _ = recorded_positions(80, seed=4)
+    tilts, _, d, zd = recorded_tilts(80, seed=4)
+    worn = tilts + np.random.default_rng(5).normal(0.0, 2e-4, tilts.shape)
+    filtered, smoothed = run_recorded(stage, zp, zd, tilts=worn, driven="stage_pose")
+    assert all(m.status == "ok" for m in filtered)
+    # no worse than raw (10 %: the first 10 frames are weighed by the tilts' prior error, 1e-4 rad, before the spread shows)
+    assert axis_rms_ratio(filtered, d, zd) <= 1.1 and axis_rms_ratio(smoothed, d, zd) <= 1.1
+
+
+def test_the_recorded_stage_filters_start_at_the_first_frame_with_a_recorded_stage():
+    stage, _, zp, _ = recorded_positions(5, seed=9)
+    tilts, _, _, zd = recorded_tilts(5, seed=9)
+    for driven, u in (("stage_position", stage), ("stage_pose", np.hstack([stage, tilts]))):
+        trk = Tracker(TrackConfig(driven=driven), driven=True)
+        assert trk.step(zp[0], zd[0], R) is None  # a measurement, no stage yet: nothing to take b's offset from
+        est = trk.step(zp[1], zd[1], R, u=u[1])
+        assert est.status == "ok" and np.allclose(est.end_center_um, zp[1]) and trk.starts == [0]

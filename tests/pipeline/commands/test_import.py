@@ -62,3 +62,29 @@ def test_nothing_to_import_is_an_error(run_cli, tmp_path, rendered):
     bag = write_bag(tmp_path / "bag", StoragePlugin.SQLITE3, streams)
     code, _, err = run_cli("import", bag, "--topic-i", "/l", "--topic-j", "/r", "--out", tmp_path / "rec", "--quiet")
     assert code == 2 and "no usable frame of 8: 8 unreadable_image" in err
+
+
+def test_a_recording_s_stage_positions_and_tilts_are_kept_and_a_row_with_a_bad_tilt_is_listed(run_cli, tmp_path):
+    import shutil
+    from pathlib import Path
+
+    rec = tmp_path / "rec"
+    shutil.copytree(Path(__file__).resolve().parents[3] / "data" / "sample-recording", rec)
+    rows = list(csv.DictReader(open(rec / "frames.csv")))
+    rng = np.random.default_rng(8)
+    stage = rng.normal(0.0, 500.0, (len(rows), 3))
+    tilts = rng.normal(0.0, 0.05, (len(rows), 2))
+    with open(rec / "frames.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_ns", "cam_i", "cam_j", "stage_x_um", "stage_y_um", "stage_z_um", "stage_tilt_x_rad", "stage_tilt_y_rad"])
+        for k, r in enumerate(rows):
+            w.writerow([r["t_ns"], r["cam_i"], r["cam_j"], *stage[k], *(["nan", "0.1"] if k == 4 else tilts[k])])
+    code, out, err = run_cli("import", rec, "--out", tmp_path / "imported", "--quiet")
+    assert code == 0, err
+    assert f"{len(rows) - 1} of {len(rows)} frames" in out and "frame 4: bad_row: row 6: stage columns are not finite numbers" in out
+    imported = list(csv.DictReader(open(tmp_path / "imported" / "frames.csv")))
+    keep = [k for k in range(len(rows)) if k != 4]
+    assert [int(r["t_ns"]) for r in imported] == [int(rows[k]["t_ns"]) for k in keep]
+    got = np.array([[float(r[c]) for c in ("stage_x_um", "stage_y_um", "stage_z_um", "stage_tilt_x_rad", "stage_tilt_y_rad")]
+                    for r in imported])
+    np.testing.assert_array_equal(got, np.hstack([stage, tilts])[keep])  # repr round-trips a double exactly

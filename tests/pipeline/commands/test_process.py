@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from pipeline.log import open_run
 from synth_images import load_scenario, write_recording
@@ -206,3 +207,71 @@ def test_mutual_blocking_in_a_recording_is_marked_and_within_three_times_the_tar
         if r["raw_x_um"]:
             assert error_um(r, truth[(t_ns, name)], "raw_") < 3 * POSITION_TOL_UM
     assert marked >= 10
+
+
+def _tilts_of(axis) -> tuple[float, float]:
+    """The stage's tilts (theta_x, theta_y) holding b's unit axis, R_y(theta_y) R_x(theta_x) z = axis, checked by scipy."""
+    from scipy.spatial.transform import Rotation
+
+    tilt_x, tilt_y = -np.arcsin(axis[1]), np.arctan2(axis[0], axis[2])
+    np.testing.assert_allclose(Rotation.from_euler("YX", [tilt_y, tilt_x]).apply([0.0, 0.0, 1.0]), axis, atol=1e-12)
+    return float(tilt_x), float(tilt_y)
+
+
+def _axis_rms_deg(rows, truth, prefix=""):
+    errors = []
+    for r in rows:
+        t = truth[(int(r["t_ns"]), r["object"])]
+        d = np.array([float(r[prefix + k]) for k in ("axis_x", "axis_y", "axis_z")])
+        true = np.array([float(t[k]) for k in ("axis_x", "axis_y", "axis_z")])
+        errors.append(np.degrees(np.arccos(min(1.0, abs(d @ true) / np.linalg.norm(d)))))
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def test_stage_tilt_columns_give_b_s_axis_as_the_average_of_every_frame(run_cli, tmp_path):
+    # a rig's recording: b turns by 7 degrees on the tilt stage while it moves; frames.csv gets the stage's positions and
+    # tilts written here from the truth (the stage reports them exactly), by the tilt convention checked with scipy
+    text = (ROOT / "data" / "scenarios" / "sample.toml").read_text().replace("duration_s = 0.6", "duration_s = 1.6")
+    text = text.replace("[640, 512]", "[2448, 2048]")  # the whole sensor: the sample's crop leaves too little of b
+    text = text.replace("t_s = 0.5\nend_center_um = [0.0, 0.0, 200.0]", "t_s = 1.4\nend_center_um = [0.0, 0.0, 200.0]\naxis = [0.16, -0.05, 1.0]")
+    (tmp_path / "turning.toml").write_text(text)
+    rec = write_recording(load_scenario(tmp_path / "turning.toml"), tmp_path / "rec", progress=False)
+    truth = truth_of(rec)
+    frames = rows_of(rec / "frames.csv")
+    for with_tilts in (True, False):
+        with open(rec / "frames.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["t_ns", "cam_i", "cam_j", "stage_x_um", "stage_y_um", "stage_z_um"]
+                       + (["stage_tilt_x_rad", "stage_tilt_y_rad"] if with_tilts else []))
+            for r in frames:
+                b = truth[(int(r["t_ns"]), "b")]
+                axis = np.array([float(b[k]) for k in ("axis_x", "axis_y", "axis_z")])
+                w.writerow([r["t_ns"], r["cam_i"], r["cam_j"], b["x_um"], b["y_um"], b["z_um"]]
+                           + (list(_tilts_of(axis)) if with_tilts else []))
+        name = "tilts" if with_tilts else "positions"
+        code, _, _ = run_cli("process", rec, "--out", tmp_path / f"{name}.mcap", "--csv", tmp_path / f"{name}.csv", "--quiet")
+        assert code == 0
+        assert open_run(tmp_path / f"{name}.mcap").config["track"]["driven"] == ("stage_pose" if with_tilts else "stage_position")
+    b_tilts = [r for r in rows_of(tmp_path / "tilts.csv") if r["object"] == "b"]
+    b_positions = [r for r in rows_of(tmp_path / "positions.csv") if r["object"] == "b"]
+    assert len(b_tilts) == len(b_positions) == 32 and all(r["status"] == "ok" for r in b_tilts)
+    raw = _axis_rms_deg(b_tilts, truth, "raw_")
+    assert raw < 0.05  # the raw target
+    # the best the raw axes allow, knowing the stage's rotations exactly: b's axis in the gripper by least squares (the
+    # mean of each raw axis turned back into the gripper), turned by each frame's rotation
+    from scipy.spatial.transform import Rotation
+
+    axes = ("axis_x", "axis_y", "axis_z")
+    rotations = [Rotation.from_euler("YX", _tilts_of(np.array([float(truth[(int(r["t_ns"]), "b")][k]) for k in axes]))[::-1])
+                 for r in b_tilts]
+    gripper = np.mean([rot.inv().apply([float(r["raw_" + k]) for k in axes]) for rot, r in zip(rotations, b_tilts)], axis=0)
+    best = [{**r, **dict(zip(axes, rot.apply(gripper)))} for rot, r in zip(rotations, b_tilts)]
+    assert _axis_rms_deg(b_tilts, truth) <= 0.4 * raw  # issue 12's smoothed target with the stage known
+    # 10 %: the smoother lets the axis in the gripper drift (fixed_axis_drift) and weighs the first frames by the tilts'
+    # prior error; the least-squares axis takes it as constant and the tilts as exact, which they are here
+    assert _axis_rms_deg(b_tilts, truth) <= 1.1 * _axis_rms_deg(best, truth)
+    assert _axis_rms_deg(b_tilts, truth) < _axis_rms_deg(b_positions, truth)  # positions alone: the axis from the images
+    with open(tmp_path / "tilts.mcap", "rb") as f:  # the log keeps what the stage recorded (read by the mcap package)
+        stages = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/stage"])]
+    assert len(stages) == 32 and stages[-1]["actual"]["tilt_rad"] == pytest.approx(_tilts_of(
+        np.array([float(truth[(int(frames[-1]["t_ns"]), "b")][k]) for k in ("axis_x", "axis_y", "axis_z")])), abs=1e-15)
