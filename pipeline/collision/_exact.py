@@ -77,6 +77,7 @@ _ROOT_TOL = 1e-10  # rad; Newton step that ends a root polish (o errs by its squ
 _DECREMENT_REL = 1e-16  # a descent stops where Newton's model gains less than this fraction of |o|
 _O_ROUND_REL = 1e-15  # rounding of o, relative to the scene: an edge step that gains less is not for o to judge
 _DIP_REL = 0.1  # a derivative dip below this fraction of its largest sample may hide two roots
+_HEIGHT_REL = 1e-9  # a rim point this far below the other's end plane, relative to the scene, is below it beyond rounding
 
 
 # The 1-D searches run over a rim angle x in two halves, x = 2 atan(t) (front)
@@ -94,8 +95,8 @@ _GRID_MAX = _T_GRID.shape[0]
 # the grid's samples then divide nothing either
 _C_GRID = (1.0 - _T_GRID * _T_GRID) * (1.0 / (1.0 + _T_GRID * _T_GRID))
 _S_GRID = 2.0 * _T_GRID * (1.0 / (1.0 + _T_GRID * _T_GRID))
-#: Length of the work space signed_distance needs: quartic breaks, roots, samples, slopes and gaps.
-SCRATCH_LEN = 24 + 48 + 3 * _GRID_MAX
+#: Length of the work space signed_distance needs: quartic breaks, roots, samples, slopes, gaps and blocked intervals (1.0).
+SCRATCH_LEN = 24 + 48 + 4 * _GRID_MAX
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -332,16 +333,6 @@ def _rimrim_root(lo, hi, flo, fhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb
     return x
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _rimrim_gap(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb):
-    """|p - q| at the rim angle of cosine ``c`` and sine ``sn``: the rim point p and the nearest (farthest) point q of the other rim."""
-    s = s0 + s1 * c + s2 * sn
-    rho = math.sqrt(max(k0 + a1 * c + b1 * sn + a2 * (c * c - sn * sn) + b2 * 2.0 * sn * c, 0.0))
-    # a bound for the scan's skips, so no need for hypot's care (a libm call, a fifth of a gap's time)
-    u = rho - sig * rb
-    return math.sqrt(s * s + u * u)
-
-
 @njit(cache=True, error_model="numpy")
 def _rimrim_scan(lo, hi, flo, fhi, dlo, dhi, back, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb, out, m):
     """Append the roots of the rim-to-rim derivative h between two samples (``flo`` != 0).
@@ -376,7 +367,7 @@ def _rimrim_scan(lo, hi, flo, fhi, dlo, dhi, back, sig, k0, a1, b1, a2, b2, s0, 
 
 
 @njit(cache=True, error_model="numpy")
-def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, cut, lip, f, df, g, out, m):
+def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, h_a, cos_ab, ra, rb, limit, cut, s_min, lip, f, df, g, blocked, out, m):
     """Append the rim-to-rim critical points of one half (as ``t``) to ``out``.
 
     The derivative h is sampled on a 15-degree grid of x (``_T_GRID``) and
@@ -396,18 +387,45 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, c
     The gap is the distance of the rim point from B's rim circle (nearest or
     farthest point), 1-Lipschitz in the point, which moves ``ra`` per radian:
     between ends with gaps g0, g1 it stays >= (g0 + g1) / 2 - ra * half a step.
-    ``f``, ``df`` and ``g`` are work space of length >= ``_GRID_MAX``.
+    In contact a rim-rim minimum's direction (p - q) / |p - q| lies in the lune, which
+    puts the rim point p at or above B's end plane and q at or above A's (``s_min``
+    below zero by more than rounding; ``-math.inf`` scans all): an interval where
+    either height stays below ``s_min`` is not scanned.  p's height over B's plane,
+    ``s``, is a sinusoid of amplitude |(s1, s2)|; q's over A's plane is
+    ``h_a - sig rb (h_a + s cos_ab) / rho`` (``h_a`` = delta . d_a, ``cos_ab`` =
+    d_a . d_b, rho the distance of p from B's axis, which moves at most ``ra`` per
+    radian), and q moves at most ``rb ra / rho`` per radian.
+    ``f``, ``df``, ``g`` and ``blocked`` are work space of length >= ``_GRID_MAX``.
     """
     grid = _T_GRID
     n = grid.shape[0]
     half_step = 0.5 * math.radians(210.0 / (n - 1))
-    # the gap at each grid point; a half whose every interval stays >= cut has no candidate to give
+    # the gap at each grid point and the intervals that cannot hold a candidate; a half
+    # with none left has no candidate to give
     scan = limit < 0.0
     if not scan:
+        rise = math.sqrt(s1 * s1 + s2 * s2) * half_step
+        s_prev = 0.0
+        hq_prev = 0.0
+        rho_prev = 0.0
         for k in range(n):
             c, sn = (-_C_GRID[k], -_S_GRID[k]) if back else (_C_GRID[k], _S_GRID[k])
-            g[k] = _rimrim_gap(c, sn, sig, k0, a1, b1, a2, b2, s0, s1, s2, rb)
-            scan = scan or (k > 0 and 0.5 * (g[k - 1] + g[k]) - ra * half_step < cut)
+            h = s0 + s1 * c + s2 * sn
+            # a bound for the skips, so no need for hypot's care (a libm call)
+            rho = math.sqrt(max(k0 + a1 * c + b1 * sn + a2 * (c * c - sn * sn) + b2 * 2.0 * sn * c, 0.0))
+            u = rho - sig * rb
+            g[k] = math.sqrt(h * h + u * u)
+            hq = h_a - sig * rb * (h_a + h * cos_ab) / rho if rho > 0.0 else math.inf
+            if k > 0:
+                rho_lo = 0.5 * (rho_prev + rho) - ra * half_step
+                q_rise = rb * ra * half_step / rho_lo if rho_lo > 0.0 else math.inf
+                blocked[k - 1] = (
+                    0.5 * (g[k - 1] + g[k]) - ra * half_step >= cut
+                    or 0.5 * (s_prev + h) + rise < s_min
+                    or 0.5 * (hq_prev + hq) + q_rise < s_min
+                )
+                scan = scan or not blocked[k - 1]
+            s_prev, hq_prev, rho_prev = h, hq, rho
     if not scan:
         return m
     fmax = 0.0
@@ -427,7 +445,7 @@ def _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, limit, c
         g0 = g[k]
         g1 = g[k + 1]
         skipped = skip
-        skip = limit >= 0.0 and 0.5 * (g0 + g1) - ra * half_step >= cut
+        skip = limit >= 0.0 and blocked[k] != 0.0
         if f0 == 0.0:
             out[m] = grid[k]
             m += 1
@@ -511,6 +529,17 @@ def _ray_closest(pa, ua, pb, ub):
         else:
             bs, bt = s1, 0.0
     return axpy(bs, ua, pa), axpy(bt, ub, pb)
+
+
+@njit(cache=True, error_model="numpy")
+def _rim_above(cx, dx, cy, dy, ry):
+    """The point of Y's rim nearest the point of X's axis ray nearest Y's end centre, and its height over X's end plane.
+
+    The rim point is ``c_y + r_y u``, ``u`` the unit rejection from ``d_y`` of the offset from ``c_y`` to
+    that axis point (``c_y`` when the axis point is on Y's axis).
+    """
+    y = axpy(ry, unit(reject(sub(axpy(max(0.0, dot(sub(cy, cx), dx)), dx, cx), cy), dy)), cy)
+    return y, dot(sub(y, cx), dx)
 
 
 @njit(cache=True, error_model="numpy")
@@ -946,13 +975,39 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     if contact_only and overlap:
         return -best, bw, p, q, fa, fb
 
-    # fast path, from negative starts: Newton inside the lune, then descents along each
-    # edge (the one the interior descent left the lune through first), then inside again
+    # fast path, from negative starts: the descent along the edge that the rims' heights
+    # point to, which ends the search when it certifies; else Newton inside the lune, then
+    # descents along each edge (the one the interior descent left the lune through first),
+    # then inside again
     if nn > _PARALLEL_EPS and not overlap:
         a_first = True
         # where the interior descent left the lune: the edge descents start from its nearest points
         w = (0.0, 0.0, 0.0)
         if best < 0.0:
+            # B's rim point nearest A's axis above A's end plane: most often that rim against A's
+            # lateral surface, a minimum on A's edge of the lune (and the same with A and B swapped);
+            # that edge first, from the direction from its axis to that rim point, and of two such
+            # edges the one where o starts lower
+            qr, h_q = _rim_above(ca, da, cb, db, rb)
+            pr, h_p = _rim_above(cb, db, ca, da, ra)
+            edge_a = h_q >= 0.0
+            edge_b = h_p >= 0.0
+            wa = unit(reject(sub(qr, ca), da)) if edge_a else da
+            wb = unit(reject(sub(cb, pr), db)) if edge_b else db
+            if edge_a and edge_b:
+                oa = _o(wa, delta, da, ra, db, rb) if dot(wa, db) >= 0.0 else math.inf
+                ob = _o(wb, delta, da, ra, db, rb) if dot(wb, da) <= 0.0 else math.inf
+                edge_a = oa <= ob
+                edge_b = not edge_a
+            if edge_a or edge_b:
+                if edge_a:
+                    o, wo = _edge_descent(n, unit(reject(db, da)), da, db, 1.0, delta, da, ra, db, rb, best, bw, wa)
+                else:
+                    o, wo = _edge_descent(n, scale(unit(reject(da, db)), -1.0), db, da, -1.0, delta, da, ra, db, rb, best, bw, wb)
+                ok, po, qo, fpo, fqo = _certified(o, wo, ca, da, ra, cb, db, rb, scene)
+                if ok:
+                    return -o, wo, po, qo, fpo, fqo
+                # not certified: the search goes on from the first candidates, as if this had not run
             best, bw, ok, p, q, fa, fb, w = _interior(p, q, fa, fb, best, bw, ca, da, ra, cb, db, rb, delta, scene, 1)
             if ok:
                 return -best, bw, p, q, fa, fb
@@ -978,6 +1033,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     samples = scratch[72 : 72 + _GRID_MAX]
     slopes = scratch[72 + _GRID_MAX : 72 + 2 * _GRID_MAX]
     gaps = scratch[72 + 2 * _GRID_MAX : 72 + 3 * _GRID_MAX]
+    blocked = scratch[72 + 3 * _GRID_MAX : 72 + 4 * _GRID_MAX]
     cos_t = abs(dot(da, db))
     overlap = overlap or _overlap_shown(p, q, ca, da, ra, cb, db, rb)
     if contact_only and overlap:
@@ -995,8 +1051,13 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
         if ok or (contact_only and best < 0.0):
             return -best, bw, p, q, fa, fb
     k0, a1, b1, a2, b2 = coeffs
-    # in contact a rim-against-rim candidate is o = |p - q| >= the rims' distance
-    rimrim = not overlap or _rims_within(coeffs, coeffs_b, delta, da, ra, db, rb) < best
+    # in contact a rim-against-rim minimum has o = |p - q| >= the rims' distance, and its direction
+    # (p - q) / |p - q| in the lune puts q at or above A's end plane and p at or above B's: none
+    # when B's rim lies wholly below A's end plane (A's rim below B's: the scan's intervals)
+    s_min = -_HEIGHT_REL * scene if overlap else -math.inf
+    rimrim = not overlap or (
+        _rims_within(coeffs, coeffs_b, delta, da, ra, db, rb) < best and dot(delta, da) + rb * norm(reject(da, db)) >= s_min
+    )
 
     # rim against rim: A's rim point to the nearest (then farthest) point of B's rim;
     # rho_B^2 on A's rim has the coefficients k0..b2
@@ -1007,6 +1068,8 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     s0 = -dot(delta, db)
     s1 = ra * dot(e1a, db)
     s2 = ra * dot(e2a, db)
+    h_a = dot(delta, da)
+    cos_ab = dot(da, db)
     for sig in (1.0, -1.0):
         if not rimrim or (sig < 0.0 and best < rb):
             # the farthest point of B's rim can only carry a penetration deeper than rb;
@@ -1015,7 +1078,9 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
         for back in (False, True):
             # in contact (a common point shown) no o is negative: intervals whose gap stays >= best are skipped
             cut = best if overlap else math.inf
-            m = _rimrim_critical(back, sig, k0, a1, b1, a2, b2, s0, s1, s2, ra, rb, best, cut, lip, samples, slopes, gaps, roots, 0)
+            m = _rimrim_critical(
+                back, sig, k0, a1, b1, a2, b2, s0, s1, s2, h_a, cos_ab, ra, rb, best, cut, s_min, lip, samples, slopes, gaps, blocked, roots, 0
+            )
             for k in range(m):
                 c, sn = _cs(roots[k], back)
                 p = axpy(ra * c, e1a, axpy(ra * sn, e2a, ca))
