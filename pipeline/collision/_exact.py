@@ -922,8 +922,6 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
         Feature of each body that carries the witness (FACE, RIM, LATERAL).
     """
     delta = sub(cb, ca)
-    e1a, e2a = perp_basis(da)
-    e1b, e2b = perp_basis(db)
     scene = ra + rb + norm(delta)
     best = math.inf
     bw = (0.0, 0.0, 0.0)
@@ -960,7 +958,7 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
         # parallel axes: the lune is the great circle perpendicular to them; below
         # 1e-12 of |delta| the rejection is rounding noise, not a direction
         m = reject(delta, da)
-        w = unit(reject(m, da)) if norm(m) > 1e-12 * norm(delta) else e1a
+        w = unit(reject(m, da)) if norm(m) > 1e-12 * norm(delta) else perp_basis(da)[0]
         o = _o(w, delta, da, ra, db, rb)
         if o < best:
             best, bw = o, w
@@ -1038,6 +1036,9 @@ def signed_distance(ca, da, ra, cb, db, rb, scratch, contact_only):
     overlap = overlap or _overlap_shown(p, q, ca, da, ra, cb, db, rb)
     if contact_only and overlap:
         return -best, bw, p, q, fa, fb
+    # the rims' bases, needed from here on only (most pairs end before)
+    e1a, e2a = perp_basis(da)
+    e1b, e2b = perp_basis(db)
     coeffs_b = _rim_axis_coeffs(cb, e1b, e2b, rb, ca, da)  # B's rim around A's axis
     if _rim_relevant(coeffs_b, ra, rb, cos_t, norm(reject(delta, da)), best, overlap):
         best, bw = _rim_vs_axis(cb, e1b, e2b, rb, ca, da, 1.0, coeffs_b, delta, da, ra, db, rb, best, bw, work, roots)
