@@ -211,9 +211,13 @@ def control_step(
     -------
     ControlCommand
     """
-    x = check_vector(state, "state", 5)
-    xd = check_vector(desired, "desired", 5)
-    v = check_vector(velocity, "velocity", 5)
+    return _command(check_vector(state, "state", 5), check_vector(velocity, "velocity", 5), check_vector(desired, "desired", 5),
+                    report, axis_a, diameter_a_um, config)
+
+
+def _command(x: np.ndarray, v: np.ndarray, xd: np.ndarray, report, axis_a, diameter_a_um: float,
+             config: ControlConfig) -> ControlCommand:
+    """:func:`control_step` of float 5-vectors the caller built itself (the control stage's: finite by construction)."""
     err = x - xd
     zero = np.zeros(5)
     u_a = -config.k_pp * err - config.k_pd * v
@@ -347,19 +351,20 @@ class ControlStage:
         velocity = np.zeros(3) if b.velocity_um_s is None else np.asarray(b.velocity_um_s)
         axis_rate = np.zeros(3) if b.axis_rate_per_s is None else np.asarray(b.axis_rate_per_s)
         v = np.concatenate([velocity, _tilt_rate(tilt, axis_rate)])
-        cmd = control_step(x, v, self.desired, report, axis_a=a.axis, diameter_a_um=diameter_a, config=self.config)
+        cmd = _command(x, v, self.desired, report, a.axis, diameter_a, self.config)
         if not np.isfinite(cmd.u).all():
             # a non-finite command (from non-finite estimates) never reaches the stage
             zero = np.zeros(5)
             cmd = dataclasses.replace(cmd, mode="invalid_command", u_a=zero, u_d=zero, u=zero, detach_active=False)
         state = _body(cmd.state)
-        return ControlMessage(
-            step.t_ns,
-            step.frame,
+        # the controller's own float arrays, the poses' time and frame (Python's ints): built without the checks
+        return ControlMessage.own(
+            poses.t_ns,
+            poses.frame,
             cmd.mode,
             state,
             self._desired_body,
-            BodyState(cmd.error[:3], np.subtract(state.axis, self._desired_body.axis)),
+            BodyState.own(cmd.error[:3], np.subtract(state.axis, self._desired_body.axis)),
             cmd.u_a[:3],
             cmd.u_d[:3],
             cmd.u[:3],
@@ -380,4 +385,4 @@ def _tilt_rate(tilt: np.ndarray, axis_rate: np.ndarray) -> np.ndarray:
 
 
 def _body(x: np.ndarray) -> BodyState:
-    return BodyState(x[:3], axis_from_tilt(x[3:]))
+    return BodyState.own(x[:3], axis_from_tilt(x[3:]))

@@ -198,7 +198,7 @@ def collision_stage(step: Step, *, inflate_diameter_a_um: float) -> CollisionMes
         return CollisionMessage.unavailable(t_ns=step.t_ns, frame=step.frame, status=f"no_pose_{missing}")
     diameter_a = a.diameter_um + inflate_diameter_a_um
     report = detect(pose_cylinder(a.end_center_um, a.axis, diameter_a), pose_cylinder(b.end_center_um, b.axis, b.diameter_um))
-    return CollisionMessage.from_report(report, t_ns=step.t_ns, frame=step.frame, diameter_a_um=diameter_a)
+    return CollisionMessage.from_report(report, t_ns=poses.t_ns, frame=poses.frame, diameter_a_um=diameter_a)  # the poses' ints
 
 
 @functools.lru_cache(maxsize=8)

@@ -52,7 +52,7 @@ import types
 import typing
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Annotated, ClassVar
+from typing import Annotated, ClassVar, TypeVar
 
 import numpy as np
 
@@ -78,6 +78,8 @@ __all__ = [
 
 #: The two objects of every scene: a on the lower platform, b in the gripper.
 OBJECTS = ("a", "b")
+
+_R = TypeVar("_R", bound="Record")
 
 
 @dataclass(frozen=True)
@@ -122,6 +124,21 @@ class Record:
     def to_json(self) -> dict:
         """The message as plain JSON values (fields without a value left out)."""
         return _compiled(type(self))[1](self)
+
+    @classmethod
+    def own(cls: type[_R], *args, **kwargs) -> _R:
+        """The message of values the pipeline computed itself, at every step (its stages' outputs): without the checks.
+
+        Takes the constructor's arguments.  A float vector given as a float
+        ndarray becomes a tuple, as the constructor makes it, and every vector
+        is still checked finite (a non-finite one goes to the constructor, which
+        raises its error); nothing else is looked at: the fields must already
+        be what the constructor would make of them (floats, not numpy
+        scalars; records; keyed dicts in the order of their keys), and the
+        fields' rules (:meth:`_check`) are not checked.  Values that come from
+        outside the pipeline (a user's, a file's) go through the constructor.
+        """
+        return _compiled(cls)[2](cls, *args, **kwargs)
 
     @classmethod
     def from_json(cls, d, path: str | None = None):
@@ -356,9 +373,11 @@ class CollisionMessage(Record):
     def from_report(cls, report, *, t_ns: int, frame: int, diameter_a_um: float | None = None) -> CollisionMessage:
         """The message of a :class:`pipeline.collision.CollisionReport` at step (t_ns, frame).
 
-        Δ parameters the detector did not compute (NaN in ``report.deltas``) have no value.
+        Δ parameters the detector did not compute (NaN in ``report.deltas``) have no value.  The report is the
+        detector's own (its fields Python's ints, bools, floats and float arrays): the message is built with
+        :meth:`Record.own`.
         """
-        return cls(
+        return cls.own(
             t_ns=t_ns,
             frame=frame,
             status="ok",
@@ -536,8 +555,8 @@ def _build_plan(cls: type) -> list:
 _plan: Callable[[type], list] = functools.cache(_build_plan)
 
 
-def _compile(cls: type) -> tuple[Callable, Callable]:
-    """``(post_init, to_json)`` of a record class: Python source generated from its plan (cached: :data:`_compiled`).
+def _compile(cls: type) -> tuple[Callable, Callable, Callable]:
+    """``(post_init, to_json, own)`` of a record class: Python source generated from its plan (cached: :data:`_compiled`).
 
     Messages are built and serialised at every step of a run.  The generated
     functions do per field what the plan's converter and emitter do, without
@@ -545,11 +564,22 @@ def _compile(cls: type) -> tuple[Callable, Callable]:
     (a finite float, an int, a str, a bool, a record of the field's class, a
     keyed dict of those, a tuple of finite floats) is kept as it is, a float
     ndarray of the right shape becomes a tuple; anything else goes through the
-    plan's converter, which converts it or raises its error.
+    plan's converter, which converts it or raises its error.  :meth:`Record.own` sets the fields as given
+    (float ndarrays become tuples) and only checks that every vector is finite.
     """
-    env: dict[str, object] = {"_set": object.__setattr__, "_ndarray": np.ndarray}
+    env: dict[str, object] = {"_set": object.__setattr__, "_ndarray": np.ndarray, "_new": object.__new__}
     init = ["def post_init(self):"]
     emit = ["def to_json(self):", "    out = {}"]
+    params = []
+    for f, _ in _fields(cls):
+        if f.default is dataclasses.MISSING:
+            params.append(f.name)
+        elif f.default is None:
+            params.append(f"{f.name}=None")
+        else:
+            raise TypeError(f"{cls.__name__}.{f.name}: a record field's default is None (or it has none)")
+    names = [f.name for f, _ in _fields(cls)]
+    own = [f"def own(cls, {', '.join(params)}):"]
     for k, ((name, nullable, converter, path), (_, tp)) in enumerate(zip(_plan(cls), _fields(cls))):
         inner = _split_optional(tp)[0]
         env[f"conv{k}"], env[f"emit{k}"], env[f"type{k}"] = converter, _emitter(tp), inner
@@ -565,6 +595,9 @@ def _compile(cls: type) -> tuple[Callable, Callable]:
                      f"        _set(self, {name!r}, t if (s := sum(t)) - s == 0.0 else conv{k}(v, {path!r}))",
                      f"    elif not (type(v) is tuple and tuple(map(type, v)) == floats{k} and (s := sum(v)) - s == 0.0):",
                      f"        {convert}"]
+            own += [f"    if type({name}) is _ndarray:", f"        {name} = tuple({name}.tolist())",
+                    f"    if {name} is not None and (s := sum({name})) - s != 0.0:",
+                    f"        return cls({', '.join(names)})"]
         else:
             test, keep = _fast_test(inner, f"type{k}", env, k)
             if test is not None:
@@ -575,12 +608,13 @@ def _compile(cls: type) -> tuple[Callable, Callable]:
                                             else [f"    out[{name!r}] = {value}"])
     init.append(f"    self._check({cls.__name__!r})")
     emit.append("    return out")
-    exec(compile("\n".join(init + emit), f"<microservo.{cls.__name__} fields>", "exec"), env)
-    return env["post_init"], env["to_json"]  # type: ignore[return-value]
+    own += ["    self = _new(cls)"] + [f"    _set(self, {name!r}, {name})" for name in names] + ["    return self"]
+    exec(compile("\n".join(init + emit + own), f"<microservo.{cls.__name__} fields>", "exec"), env)
+    return env["post_init"], env["to_json"], env["own"]  # type: ignore[return-value]
 
 
 #: :func:`_compile` cached per class (typed as :data:`_plan` is)
-_compiled: Callable[[type], tuple[Callable, Callable]] = functools.cache(_compile)
+_compiled: Callable[[type], tuple[Callable, Callable, Callable]] = functools.cache(_compile)
 
 
 def _vector_length(tp) -> int | None:

@@ -124,9 +124,13 @@ def axis_jacobian(tilt_rad) -> np.ndarray:
     return _jacobian(*_tilt_trig(tilt_rad))
 
 
-def axis_and_jacobian(tilt_rad) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`axis_from_tilt` (3,) and :func:`axis_jacobian` (3x2) of the same tilts (rad), from one set of sines and cosines."""
-    trig = _tilt_trig(tilt_rad)
+def axis_and_jacobian(theta_x: float, theta_y: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`axis_from_tilt` (3,) and :func:`axis_jacobian` (3x2) of the same tilts (rad), from one set of sines and cosines.
+
+    The tilts are taken as they are, without :func:`axis_from_tilt`'s check: they are the caller's own state (a filter's,
+    at every step).
+    """
+    trig = math.cos(theta_x), math.sin(theta_x), math.cos(theta_y), math.sin(theta_y)
     return _axis(*trig), _jacobian(*trig)
 
 

@@ -141,8 +141,9 @@ def geometry_source(scenario: ServoScenario, stage: StageDriver, clock: Simulate
             center = tuple(c + next(draws) for c in pose.end_center_um)
             axis = [d + next(draws) for d in pose.axis]
             norm = math.sqrt(np.dot(axis, axis))  # np.linalg.norm's
-            raw[name] = ObjectPose(center, tuple(d / norm for d in axis), pose.diameter_um, "ok", cov)
-        yield Step(k, t_ns, {"/truth": truth, "/pose/raw": PosesMessage(t_ns, k, raw)})
+            raw[name] = ObjectPose.own(center, tuple(d / norm for d in axis), pose.diameter_um, "ok", cov)
+        # the source's own floats and ints (Record.own: without the checks), both parts in order
+        yield Step(k, t_ns, {"/truth": truth, "/pose/raw": PosesMessage.own(t_ns, k, raw)})
 
 
 def _truths(scenario: ServoScenario, stage: StageDriver, clock: SimulatedClock | None) -> Iterator[PosesMessage]:
@@ -155,8 +156,9 @@ def _truths(scenario: ServoScenario, stage: StageDriver, clock: SimulatedClock |
         if clock is not None:
             clock.t_s = k * scenario.dt_s
         pose = stage.true_pose() if isinstance(stage, SyntheticStage) else stage.read_state().pose
-        b = ObjectPose(pose.position_um, pose.axis, scenario.b.diameter_um, "ok")
-        yield PosesMessage(int(round(k * scenario.dt_s * 1e9)), k, {"a": a, "b": b})
+        # the stage's float arrays (a StagePose's), the part's diameter (a float), the step's ints: Record.own
+        b = ObjectPose.own(pose.position_um, pose.axis, scenario.b.diameter_um, "ok")
+        yield PosesMessage.own(int(round(k * scenario.dt_s * 1e9)), k, {"a": a, "b": b})
 
 
 @dataclass

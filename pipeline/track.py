@@ -332,7 +332,7 @@ class _Layout:
         if self.jitter is not None:
             return np.concatenate([x[self.p] + x[self.jitter] + stage_um, x[self.d]]), self._h
         if self.tilt:
-            axis, jacobian = axis_and_jacobian(x[self.d])
+            axis, jacobian = axis_and_jacobian(*x[self.d].tolist())
             h = self._h.copy()
             h[3:, self._tilt_columns] = jacobian
             return np.concatenate([x[self.p], axis]), h
@@ -379,18 +379,19 @@ _IMM_LAYOUT = _Layout(np.arange(0, 3), np.arange(3, 6), np.arange(9, 12), np.ara
 
 def _inverse(a: np.ndarray) -> np.ndarray:
     """``np.linalg.inv`` of a float matrix: numpy's own LAPACK call (the same numbers, to the bit) without the
-    error-state wrapper around it, which costs three times the 6x6 inverse itself; a singular matrix (a non-finite
-    result) goes to ``np.linalg.inv``, which raises its ``LinAlgError``."""
+    error-state wrapper around it, which costs three times the 6x6 inverse itself.  A singular matrix goes to
+    ``np.linalg.inv``, which raises its ``LinAlgError``: LAPACK's failure fills the whole result with NaN, so its first
+    entry tells (a NaN there for any other reason goes to ``np.linalg.inv`` too, which gives what it gives)."""
     out = _umath_linalg.inv(a, signature="d->d")
-    total = out.sum()
-    return out if total - total == 0.0 else np.linalg.inv(a)
+    first = out.item(0)
+    return out if first == first else np.linalg.inv(a)
 
 
 def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``np.linalg.solve(a, b)`` of a float matrix and vector, as :func:`_inverse` is ``np.linalg.inv``."""
     out = _umath_linalg.solve1(a, b, signature="dd->d")
-    total = out.sum()
-    return out if total - total == 0.0 else np.linalg.solve(a, b)
+    first = out.item(0)
+    return out if first == first else np.linalg.solve(a, b)
 
 
 class _KalmanFilter(KalmanFilter):
@@ -587,6 +588,9 @@ class Tracker:
             # [from, to]; a fourth model is the lag model
             self._switch = _switch_matrix(self.config, len(self.models), lag=len(self.models) == 4)
         self._dim = self.models[0][0].shape[0]
+        if not self.imm:
+            self._no_input = np.zeros(self._b.shape[1])  # the input of a prediction without one (filterpy only reads it)
+            self._no_input.flags.writeable = False
         self._filter: KalmanFilter | IMMEstimator | None = None
         self._rejections = 0
         self._coast = 0
@@ -681,7 +685,7 @@ class Tracker:
                 self._filter.Q[j, j] = self.jitter_var_um2
                 self._filter.predict()
                 return
-            self._filter.predict(u=np.zeros(self._b.shape[1]) if u is None else u)
+            self._filter.predict(u=self._no_input if u is None else u)
             return
         self._filter.predict()
 
@@ -727,8 +731,11 @@ class Tracker:
         = :meth:`_Layout.measure` there)."""
         if not self.imm:
             hx, h = linearised
-            # filterpy's linear update on the linearised measurement: z - h(x) + H x has innovation z - h(x)
-            self._filter.update(z - hx + h @ self._filter.x, R=r, H=h)
+            # filterpy's linear update on the linearised measurement: z - h(x) + H x has innovation z - h(x); R set as the
+            # filter's own (given as an argument, filterpy first asks numpy whether it is a scalar: a third of the 6x6 inverse)
+            kf = self._filter
+            kf.R = r
+            kf.update(z - hx + h @ kf.x, H=h)
             return
         for kf in self._filter.filters:
             kf.R = r
@@ -975,9 +982,10 @@ def _with_axis(position: TrackEstimate | None, axis: TrackEstimate | None) -> Tr
 
 
 def _pose_of(est: TrackEstimate, diameter_um: float | None, status: str) -> ObjectPose:
-    """The pose message of an estimate (end centre, axis, their covariance, the rates)."""
-    return ObjectPose(est.end_center_um, est.axis, diameter_um, status, est.cov.ravel(),
-                      velocity_um_s=est.velocity_um_s, axis_rate_per_s=est.axis_rate_per_s)
+    """The pose message of an estimate (end centre, axis, their covariance, the rates): the filter's own float arrays, a
+    diameter and a status from a message (:meth:`~pipeline.messages.Record.own`)."""
+    return ObjectPose.own(est.end_center_um, est.axis, diameter_um, status, est.cov.ravel(),
+                          velocity_um_s=est.velocity_um_s, axis_rate_per_s=est.axis_rate_per_s)
 
 
 class TrackStage:
@@ -1008,6 +1016,17 @@ class TrackStage:
         # the recorded stage positions give b's end centre only: its axis comes from the images alone (the IMM)
         self._axis_b = Tracker(config, keep_history=keep_history) if config.driven == "stage_position" else None
         self._steps: list[tuple[int, int, dict]] = []  # (t_ns, frame, {name: (history entry or None, diameter)})
+        self._cov: tuple[tuple | None, np.ndarray] = (None, np.zeros((6, 6)))  # the last measurement covariance and its R
+
+    def _covariance(self, cov: tuple) -> np.ndarray:
+        """R (6 x 6, a new array: the filter adds the axis floor to it) of a message's covariance.
+
+        The array of the last covariance is kept: a source whose covariance does not change (the geometry-only
+        poses') gives the same tuple at every step.
+        """
+        if cov is not self._cov[0]:
+            self._cov = (cov, np.array(cov).reshape(6, 6))
+        return self._cov[1].copy()
 
     def _input_b(self, step) -> np.ndarray | None:
         """b's input over the interval that ends at this step (None: no input known)."""
@@ -1034,7 +1053,7 @@ class TrackStage:
             meas = raw.objects[name]
             # a message holds finite floats only (checked when it was built): the filters take them without a check
             if meas.end_center_um is not None and meas.cov is not None:
-                given = (np.array(meas.end_center_um + meas.axis), np.array(meas.cov).reshape(6, 6))
+                given = (np.array(meas.end_center_um + meas.axis), self._covariance(meas.cov))
             else:
                 given = (None, None)
             axis_est = axis_index = None
@@ -1052,7 +1071,7 @@ class TrackStage:
                 out[name] = _pose_of(est, meas.diameter_um, status)
         if self.keep_history:
             self._steps.append((step.t_ns, step.frame, entries))
-        return PosesMessage(step.t_ns, step.frame, out)
+        return PosesMessage.own(raw.t_ns, raw.frame, out)  # the raw poses' time and frame (Python's ints), both parts in order
 
     def smoothed(self) -> list[PosesMessage]:
         """The smoothed poses of every step the stage saw (``keep_history`` only).
