@@ -566,10 +566,14 @@ def _compile(cls: type) -> tuple[Callable, Callable, Callable]:
     ndarray of the right shape becomes a tuple; anything else goes through the
     plan's converter, which converts it or raises its error.  :meth:`Record.own` sets the fields as given
     (float ndarrays become tuples) and only checks that every vector is finite.
+
+    The three are set on the class itself as its ``__post_init__``, ``to_json`` and ``own``, so that a message's
+    construction calls its own directly; each hands an instance of another class (a subclass) to that class's own.
     """
-    env: dict[str, object] = {"_set": object.__setattr__, "_ndarray": np.ndarray, "_new": object.__new__}
-    init = ["def post_init(self):"]
-    emit = ["def to_json(self):", "    out = {}"]
+    env: dict[str, object] = {"_set": object.__setattr__, "_ndarray": np.ndarray, "_new": object.__new__, "_cls": cls,
+                              "_of": lambda other: _compiled(other)}
+    init = ["def post_init(self):", "    if type(self) is not _cls:", "        return _of(type(self))[0](self)"]
+    emit = ["def to_json(self):", "    if type(self) is not _cls:", "        return _of(type(self))[1](self)", "    out = {}"]
     params = []
     for f, _ in _fields(cls):
         if f.default is dataclasses.MISSING:
@@ -579,7 +583,7 @@ def _compile(cls: type) -> tuple[Callable, Callable, Callable]:
         else:
             raise TypeError(f"{cls.__name__}.{f.name}: a record field's default is None (or it has none)")
     names = [f.name for f, _ in _fields(cls)]
-    own = [f"def own(cls, {', '.join(params)}):"]
+    own = [f"def own(cls, {', '.join(params)}):", "    if cls is not _cls:", f"        return _of(cls)[2](cls, {', '.join(names)})"]
     for k, ((name, nullable, converter, path), (_, tp)) in enumerate(zip(_plan(cls), _fields(cls))):
         inner = _split_optional(tp)[0]
         env[f"conv{k}"], env[f"emit{k}"], env[f"type{k}"] = converter, _emitter(tp), inner
@@ -610,7 +614,10 @@ def _compile(cls: type) -> tuple[Callable, Callable, Callable]:
     emit.append("    return out")
     own += ["    self = _new(cls)"] + [f"    _set(self, {name!r}, {name})" for name in names] + ["    return self"]
     exec(compile("\n".join(init + emit + own), f"<microservo.{cls.__name__} fields>", "exec"), env)
-    return env["post_init"], env["to_json"], env["own"]  # type: ignore[return-value]
+    post_init, to_json, own_of = (typing.cast(Callable, env[name]) for name in ("post_init", "to_json", "own"))
+    for name, function in (("__post_init__", post_init), ("to_json", to_json), ("own", classmethod(own_of))):
+        setattr(cls, name, function)
+    return post_init, to_json, own_of
 
 
 #: :func:`_compile` cached per class (typed as :data:`_plan` is)

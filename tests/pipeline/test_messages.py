@@ -1,9 +1,11 @@
 """The pipeline's JSON messages: validation, JSON round trip, JSON Schemas."""
 
+import dataclasses
 import json
 import math
 
 import numpy as np
+import orjson
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -165,6 +167,42 @@ def test_constructor_takes_every_form_as_from_json_does():
         ObjectPose(None, None, np.float64("nan"), "missing")
     with pytest.raises(MessageError, match=r"^CollisionMessage.params.delta2: expected a finite number, found inf$"):
         CollisionMessage(0, 0, "no_pose_a", None, None, None, None, None, None, None, None, None, params={"delta2": math.inf})
+
+
+def _fields_of(message) -> tuple:
+    """Every field of a record, nested records as their fields: the constructor's and ``own``'s results compared with
+    their types (``==`` would take 1 for 1.0)."""
+    def value(v):
+        if dataclasses.is_dataclass(v):
+            return (type(v).__name__, _fields_of(v))
+        if isinstance(v, dict):
+            return tuple((k, value(x)) for k, x in v.items())
+        if isinstance(v, tuple):
+            return tuple((type(x), x) for x in v)
+        return (type(v), v)
+    return tuple((f.name, value(getattr(message, f.name))) for f in dataclasses.fields(message))
+
+
+@pytest.mark.parametrize("message", examples(), ids=lambda m: type(m).__name__)
+def test_own_builds_the_constructors_record_of_the_pipelines_values(message):
+    # the stages' own values (floats, float arrays, records, keyed dicts in order): own makes the very record the
+    # constructor makes, arrays as tuples of floats, and the same JSON
+    def arrays(v):
+        return np.array(v) if isinstance(v, tuple) and v and all(type(x) is float for x in v) else v
+    args = {f.name: arrays(getattr(message, f.name)) for f in dataclasses.fields(message)}
+    own = type(message).own(**args)
+    assert _fields_of(own) == _fields_of(message) == _fields_of(type(message)(**args))
+    assert orjson.dumps(own.to_json()) == orjson.dumps(message.to_json())
+
+
+def test_own_refuses_a_non_finite_vector_with_the_constructors_words():
+    # own checks nothing but that every vector is finite: that check stays (records hold finite numbers only, which the
+    # log's JSON relies on), a non-finite vector goes to the constructor and its error
+    with pytest.raises(MessageError, match=r"^ObjectPose.axis\[2\]: expected a finite number, found nan$"):
+        ObjectPose.own(np.zeros(3), np.array([0.0, 0.0, np.nan]), 10.0, "ok")
+    with pytest.raises(MessageError, match=r"^BodyState.end_center_um\[0\]: expected a finite number, found inf$"):
+        BodyState.own((math.inf, 0.0, 0.0), (0.0, 0.0, 1.0))
+    assert ObjectPose.own(None, None, 10.0, "missing").end_center_um is None
 
 
 def test_collision_report_converts_both_ways():
