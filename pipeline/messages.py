@@ -13,7 +13,11 @@ its step) and ``frame`` (the step's frame index).  Each class has
 
 Constructing a message from Python validates and converts the same way:
 arrays become tuples of floats, numpy scalars become Python numbers, nested
-dicts become the nested dataclasses.
+dicts become the nested dataclasses.  The stages' own outputs, built at every
+step from values the pipeline computed itself, skip that: ``Cls.own(...)``
+(:meth:`Record.own`) takes the constructor's arguments, turns float arrays into
+tuples and checks only that every vector is finite.  What a user or a file
+hands in goes through the constructor (or :meth:`Record.from_json`).
 
 Field conventions
 -----------------
