@@ -16,7 +16,8 @@ arrays become tuples of floats, numpy scalars become Python numbers, nested
 dicts become the nested dataclasses.  The stages' own outputs, built at every
 step from values the pipeline computed itself, skip that: ``Cls.own(...)``
 (:meth:`Record.own`) takes the constructor's arguments, turns float arrays into
-tuples and checks only that every vector is finite.  What a user or a file
+tuples and checks only that every vector is finite and the fields' rules
+(a pose with status ``ok`` has its values), not the types.  What a user or a file
 hands in goes through the constructor (or :meth:`Record.from_json`).
 
 Field conventions
@@ -136,11 +137,12 @@ class Record:
         Takes the constructor's arguments.  A float vector given as a float
         ndarray becomes a tuple, as the constructor makes it, and every vector
         is still checked finite (a non-finite one goes to the constructor, which
-        raises its error); nothing else is looked at: the fields must already
-        be what the constructor would make of them (floats, not numpy
-        scalars; records; keyed dicts in the order of their keys), and the
-        fields' rules (:meth:`_check`) are not checked.  Values that come from
-        outside the pipeline (a user's, a file's) go through the constructor.
+        raises its error), and so are the fields' rules (:meth:`_check`, e.g.
+        a pose with status ``ok`` has its values); the types are not looked
+        at: the fields must already be what the constructor would make of
+        them (floats, not numpy scalars; records; keyed dicts in the order of
+        their keys).  Values that come from outside the pipeline (a user's, a
+        file's) go through the constructor.
         """
         return _compiled(cls)[2](cls, *args, **kwargs)
 
@@ -569,7 +571,7 @@ def _compile(cls: type) -> tuple[Callable, Callable, Callable]:
     keyed dict of those, a tuple of finite floats) is kept as it is, a float
     ndarray of the right shape becomes a tuple; anything else goes through the
     plan's converter, which converts it or raises its error.  :meth:`Record.own` sets the fields as given
-    (float ndarrays become tuples) and only checks that every vector is finite.
+    (float ndarrays become tuples) and only checks that every vector is finite and the record's own rules (``_check``).
 
     The three are set on the class itself as its ``__post_init__``, ``to_json`` and ``own``, so that a message's
     construction calls its own directly; each hands an instance of another class (a subclass) to that class's own.
@@ -616,7 +618,8 @@ def _compile(cls: type) -> tuple[Callable, Callable, Callable]:
                                             else [f"    out[{name!r}] = {value}"])
     init.append(f"    self._check({cls.__name__!r})")
     emit.append("    return out")
-    own += ["    self = _new(cls)"] + [f"    _set(self, {name!r}, {name})" for name in names] + ["    return self"]
+    own += ["    self = _new(cls)"] + [f"    _set(self, {name!r}, {name})" for name in names]
+    own += [f"    self._check({cls.__name__!r})", "    return self"]
     exec(compile("\n".join(init + emit + own), f"<microservo.{cls.__name__} fields>", "exec"), env)
     post_init, to_json, own_of = (typing.cast(Callable, env[name]) for name in ("post_init", "to_json", "own"))
     for name, function in (("__post_init__", post_init), ("to_json", to_json), ("own", classmethod(own_of))):

@@ -195,14 +195,17 @@ def test_own_builds_the_constructors_record_of_the_pipelines_values(message):
     assert orjson.dumps(own.to_json()) == orjson.dumps(message.to_json())
 
 
-def test_own_refuses_a_non_finite_vector_with_the_constructors_words():
-    # own checks nothing but that every vector is finite: that check stays (records hold finite numbers only, which the
-    # log's JSON relies on), a non-finite vector goes to the constructor and its error
+def test_own_refuses_a_non_finite_vector_and_a_broken_rule_with_the_constructors_words():
+    # own does not look at the types, but every vector is still checked finite (records hold finite numbers only, which
+    # the log's JSON relies on): a non-finite vector goes to the constructor and its error
     with pytest.raises(MessageError, match=r"^ObjectPose.axis\[2\]: expected a finite number, found nan$"):
         ObjectPose.own(np.zeros(3), np.array([0.0, 0.0, np.nan]), 10.0, "ok")
     with pytest.raises(MessageError, match=r"^BodyState.end_center_um\[0\]: expected a finite number, found inf$"):
         BodyState.own((math.inf, 0.0, 0.0), (0.0, 0.0, 1.0))
     assert ObjectPose.own(None, None, 10.0, "missing").end_center_um is None
+    # and the record's own rules, as the constructor words them
+    with pytest.raises(MessageError, match=r"^ObjectPose.diameter_um: expected a value when status is 'ok', found no value$"):
+        ObjectPose.own(np.zeros(3), np.array([0.0, 0.0, 1.0]), None, "ok")
 
 
 def test_collision_report_converts_both_ways():
