@@ -213,34 +213,20 @@ def _turn(c, s, step):
 
 
 @numba.njit(cache=True)
-def _arc_nearest(sh, sign, p1, p2, a, b):
-    """Nearest point of an outer half ellipse to (p1, p2), principal frame.
+def _arc_descend(sh, sign, p1, p2, a, b, k):
+    """Newton steps on D'(th) = 0 (D the squared distance to (p1, p2)) from sample ``k`` of an outer half ellipse,
+    staying within one sample spacing of it (see :func:`_arc_nearest`), up to 16 of them, until one is below 1e-6.
 
-    The arc is {(a c, b s)} for the unit vectors (c, s) = sign * samples
-    (sign -1 for the far disk, whose outer arc is the opposite half).
-    Starts at the best of the _NSAMP samples and takes Newton steps on
-    D'(th) = 0 (D the squared distance), rotating (c, s) by Taylor series
-    of the small steps and staying within one sample spacing of the start.
-
-    Returns (distance, c, s).
+    Returns (D, c, s), never worse than the sample itself.
     """
-    best = 1e300
-    kbest = 0
-    for k in range(_NSAMP):
-        ex = p1 - a * sign * sh[SAMP + 2 * k]
-        ey = p2 - b * sign * sh[SAMP + 2 * k + 1]
-        dd = ex * ex + ey * ey
-        if dd < best:
-            best = dd
-            kbest = k
-    c0 = sign * sh[SAMP + 2 * kbest]
-    s0 = sign * sh[SAMP + 2 * kbest + 1]
-    lo = -_ARC_STEP if kbest > 0 else 0.0
-    hi = _ARC_STEP if kbest < _NSAMP - 1 else 0.0
+    c0 = sign * sh[SAMP + 2 * k]
+    s0 = sign * sh[SAMP + 2 * k + 1]
+    lo = -_ARC_STEP if k > 0 else 0.0
+    hi = _ARC_STEP if k < _NSAMP - 1 else 0.0
     c, s = c0, s0
     moved = 0.0
     ab = a * a - b * b
-    for _ in range(4):
+    for _ in range(16):
         f = ab * s * c - a * p1 * s + b * p2 * c  # -D'/2
         fp = ab * (c * c - s * s) - a * p1 * c - b * p2 * s  # -D''/2
         if fp < 0.0:
@@ -258,8 +244,55 @@ def _arc_nearest(sh, sign, p1, p2, a, b):
     ex = p1 - a * c
     ey = p2 - b * s
     dd = ex * ex + ey * ey
-    if dd > best:  # never worse than the best sample
-        return math.sqrt(best), c0, s0
+    ex0 = p1 - a * c0
+    ey0 = p2 - b * s0
+    d0 = ex0 * ex0 + ey0 * ey0
+    if dd > d0:
+        return d0, c0, s0
+    return dd, c, s
+
+
+@numba.njit(cache=True)
+def _arc_nearest(sh, sign, p1, p2, a, b):
+    """Nearest point of an outer half ellipse to (p1, p2), principal frame.
+
+    The arc is {(a c, b s)} for the unit vectors (c, s) = sign * samples
+    (sign -1 for the far disk, whose outer arc is the opposite half).
+    Descends (:func:`_arc_descend`) from the best of the _NSAMP samples and
+    from the better of its two neighbours, and keeps the nearer point: near
+    the tips of a thin ellipse the distance can have a minimum at the arc's
+    end sample and the nearest one between it and its neighbour, out of the
+    end sample's reach.
+
+    Returns (distance, c, s).
+    """
+    best = 1e300
+    kbest = 0
+    before = 1e300  # the distance of the sample before kbest
+    after = 1e300  # ... after it
+    prev = 1e300
+    for k in range(_NSAMP):
+        ex = p1 - a * sign * sh[SAMP + 2 * k]
+        ey = p2 - b * sign * sh[SAMP + 2 * k + 1]
+        dd = ex * ex + ey * ey
+        if k == kbest + 1:
+            after = dd
+        if dd < best:
+            best = dd
+            kbest = k
+            before = prev
+            after = 1e300
+        prev = dd
+    dd, c, s = _arc_descend(sh, sign, p1, p2, a, b, kbest)
+    if kbest == 0:
+        k2 = 1
+    elif kbest == _NSAMP - 1:
+        k2 = _NSAMP - 2
+    else:
+        k2 = kbest - 1 if before < after else kbest + 1
+    dd2, c2, s2 = _arc_descend(sh, sign, p1, p2, a, b, k2)
+    if dd2 < dd:
+        return math.sqrt(dd2), c2, s2
     return math.sqrt(dd), c, s
 
 

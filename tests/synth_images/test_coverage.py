@@ -1,16 +1,20 @@
 """Rendered coverage against the analytic silhouette and a brute-force reference."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from synth_images import Part, render_pair
+from synth_images import Part, load_scenario, render_pair
+from synth_images import _kernels as K
+from synth_images import _render as R
 from synth_images._geometry import outline
 
 from .scenes import H, W, coverage, exact_scene, ideal_calibration
 
+DATA = Path(__file__).resolve().parents[2] / "data" / "scenarios"
 AXES = {
     "standing": [0.05, 0.02, -1.0],  # thin end ellipse (b ~ 1.3 px)
     "tilted": [0.3, 0.4, -1.0],
@@ -125,3 +129,67 @@ def test_overlapping_silhouettes_render_their_union():
     assert cov.sum() == pytest.approx(union.sum(), rel=3e-3)
     inner = both == n * n
     assert np.all(cov[inner] > 1 - 1e-4)  # fully dark where both cover (16-bit quantisation)
+
+
+def _dense_arc_distance(sh, p1, p2):
+    """Distance from (p1, p2) (principal frame) to the outer arc of the end ellipse of kernel shape ``sh`` by dense
+    sampling of the arc's angle, refined by golden-section search about the best sample."""
+    a, b = sh[K.AX], sh[K.BX]
+    th_first = math.atan2(sh[K.SAMP + 1], sh[K.SAMP])
+    th = th_first + np.linspace(0.0, math.pi, 200001)
+    d2 = (p1 - a * np.cos(th)) ** 2 + (p2 - b * np.sin(th)) ** 2
+    i = int(np.argmin(d2))
+    lo, hi = th[max(i - 1, 0)], th[min(i + 1, len(th) - 1)]
+
+    def dist2(t):
+        return (p1 - a * math.cos(t)) ** 2 + (p2 - b * math.sin(t)) ** 2
+
+    for _ in range(100):
+        m1, m2 = hi - 0.618033988749895 * (hi - lo), lo + 0.618033988749895 * (hi - lo)
+        lo, hi = (lo, m2) if dist2(m1) < dist2(m2) else (m1, hi)
+    return math.sqrt(dist2(0.5 * (lo + hi)))
+
+
+def _thin_end_shapes():
+    """Kernel shapes with thin end ellipses: paper-sim's a seen edge-on (b = 0.6 px of a = 290), noisy-defocus's
+    gripper finger in camera j (b = 0.11 px of a = 102)."""
+    sim = load_scenario(DATA / "paper-sim.toml")
+    noisy = load_scenario(DATA / "noisy-defocus.toml")
+    return [R._view_shapes(sim.scene(1500)[0], "i")[1][0], R._view_shapes(noisy.scene(60)[0], "j")[1][1]]
+
+
+def test_the_nearest_arc_point_is_found_near_the_tips_of_thin_ellipses():
+    # near a tip of a thin ellipse the distance along the arc can have its minimum at the end sample and the nearest
+    # point between that sample and the next one (paper-sim's a: 2.25 px found where it is 0.48)
+    checked = 0
+    for sh in _thin_end_shapes():
+        a, b = sh[K.AX], sh[K.BX]
+        assert b < 1.0
+        for tip in (-1.0, 1.0):
+            for p1 in tip * (a + np.arange(-8.0, 3.0, 0.25)):
+                for p2 in np.arange(-3.0, 3.01, 0.25):
+                    d = K._arc_nearest(sh, 1.0, p1, p2, a, b)[0]
+                    # the Newton steps stop at a step below 1e-6 rad: the distance, stationary there, is off by ~1e-12
+                    assert d == pytest.approx(_dense_arc_distance(sh, p1, p2), abs=1e-9), (a, b, p1, p2)
+                    checked += 1
+    assert checked > 2000
+
+
+def test_a_row_of_arc_pixels_is_drawn_with_the_coverage_of_each_pixel_on_its_own():
+    # each pixel's nearest arc point starts from the previous pixel's: it must be the one a fresh search finds
+    w = 2448
+    compared = 0
+    for sh in _thin_end_shapes():
+        lt = abs(sh[K.LT])
+        for r in range(max(int(sh[K.ROW0]), 0), min(int(sh[K.ROW1]), 2047) + 1):
+            trow = np.ones(w, np.float32)
+            K._draw_shape(trow, sh, r, w, R._TABLES, np.zeros(6), np.zeros(0))
+            for x in np.nonzero(trow != 1.0)[0]:
+                lam = (x - sh[K.P0X]) * sh[K.TX] + (r - sh[K.P0Y]) * sh[K.TY]
+                if lam > lt + sh[K.BAND]:
+                    continue  # the limbs' run: no arc
+                alone = 1.0 - sh[K.OPA] * K.coverage_at(sh, float(x), float(r), R._TABLES, np.zeros(6))
+                # the row stores float32: the two may round a coverage equal to ~1e-12 to neighbouring floats
+                assert trow[x] == pytest.approx(alone, abs=1.2e-7), (r, x)
+                compared += 1
+    assert compared > 5000
