@@ -160,8 +160,30 @@ def _dust_shapes(dust: Dust | None, camera: str, size: tuple[int, int]) -> np.nd
     return out
 
 
+#: The outlines and kernel parameters of the bodies of the last frames, by the values they are a function of: a body
+#: that stands still (the platform, a) is not outlined and packed again (0.1 ms each).
+_RECENT_SHAPES: dict[tuple[bytes, tuple[int, int]], tuple] = {}
+_RECENT_SHAPES_MAX = 32  # the bodies of both views of the last frames
+
+
 def _body_shape(cam, optics, focus, body: Part):
     """The outline of one dark body and its kernel parameters (None when it misses the image)."""
+    values = (cam.jacobian_px_per_um.ravel(), cam.origin_px, [optics.sigma0_px, optics.defocus_px_per_um], focus,
+              body.end_center_um, body.axis, [body.diameter_um, body.length_um])
+    key = (np.concatenate(values, dtype=np.float64).tobytes(), cam.image_size_px)
+    with _RECENT_LOCK:
+        found = _RECENT_SHAPES.pop(key, None)
+    if found is None:
+        found = _outline_and_pack(cam, optics, focus, body)
+    with _RECENT_LOCK:
+        _RECENT_SHAPES[key] = found  # (last: the oldest goes first)
+        while len(_RECENT_SHAPES) > _RECENT_SHAPES_MAX:
+            del _RECENT_SHAPES[next(iter(_RECENT_SHAPES))]
+    return found
+
+
+def _outline_and_pack(cam, optics, focus, body: Part):
+    """:func:`_body_shape` computed (the parameters read-only: a body seen again shares them)."""
     o = outline(cam, body)
     along = float(cam.viewing_direction @ body.axis) * body.length_um / o.length_px if o.length_px > 0 else 0.0
     p = pack(
@@ -173,6 +195,8 @@ def _body_shape(cam, optics, focus, body: Part):
         depth_per_px_um=along,
         image_size_px=cam.image_size_px,
     )
+    if p is not None:
+        p.flags.writeable = False
     return o, p
 
 
