@@ -48,6 +48,7 @@ from typing import Protocol
 import numpy as np
 
 from microservo._validation import check_array, check_nonnegative, check_positive, check_unit_vector, check_vector
+from microservo.recording_format import tilts_of_axis
 from pipeline.messages import StageMessage, StageState
 
 __all__ = [
@@ -146,7 +147,7 @@ def tilt_from_axis(axis) -> np.ndarray:
     d = check_unit_vector(axis, "axis")
     if d[2] <= 0.0:
         raise ValueError(f"axis: expected an axis pointing up (z > 0) for the tilt stage, got {d.tolist()}")
-    return np.array([-math.asin(max(-1.0, min(1.0, d[1]))), math.atan2(d[0], d[2])])
+    return np.array(tilts_of_axis(d))
 
 
 def tilt_rate_to_omega(tilt_rad, tilt_rate_rad_s) -> np.ndarray:

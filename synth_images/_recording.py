@@ -27,8 +27,7 @@ from tqdm import tqdm
 
 from calibration import save_calibration
 from microservo import __version__
-from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
-from pipeline.motion_stage import tilt_from_axis
+from microservo.recording_format import FRAMES_COLUMNS, PNG_WRITE_PARAMS, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS, tilts_of_axis
 from synth_images._render import CAMERAS, render_pair
 from synth_images._scenario import Scenario
 
@@ -147,7 +146,7 @@ def write_recording(scenario: Scenario, out_dir, *, force: bool = False, progres
             ]
             frame_row = [t_ns, *names] + ([_num(c) for c in commanded] if stage else [])
             if tilts:
-                frame_row += [_num(c) for c in tilt_from_axis(scenario.trajectory.pose_at(k / run.frame_rate_hz)[1])]
+                frame_row += [_num(c) for c in tilts_of_axis(scenario.trajectory.pose_at(k / run.frame_rate_hz)[1])]
             truth_rows = [
                 [t_ns, name, *map(_num, part.end_center_um), *map(_num, part.axis), _num(part.diameter_um)]
                 for name, part in (("a", scene.a), ("b", scene.b))

@@ -136,7 +136,7 @@ class Trajectory:
         Write the commanded end centre of b as ``stage_x_um, stage_y_um,
         stage_z_um`` in ``frames.csv`` (a calibration sequence), and the
         commanded axis's tilts as ``stage_tilt_x_rad, stage_tilt_y_rad``
-        (:func:`pipeline.motion_stage.tilt_from_axis`) when every waypoint's
+        (:func:`microservo.recording_format.tilts_of_axis`) when every waypoint's
         axis points up.
     """
 
