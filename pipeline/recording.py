@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -230,14 +231,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
             continue
         t_ns = _parse_int(row[col["t_ns"]])
         cam_i, cam_j = (root / row[col[c]].strip() for c in ("cam_i", "cam_j"))
-        stage = tilt = None
-        if has_stage:
-            try:
-                values = np.array([float(row[col[c]]) for c in stage_columns])
-            except ValueError:
-                values = None
-            if values is not None and np.isfinite(values).all():  # "nan", "inf": numbers to float(), no position
-                stage, tilt = values[:3], values[3:] if has_tilt else None
+        stage, tilt, stage_problem = _stage_of([row[col[c]] for c in stage_columns], has_tilt) if has_stage else (None, None, "")
         if t_ns is None:
             entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer", tilt))
             continue
@@ -248,8 +242,8 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         if lost:
             entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "missing_image", f"{lost[0]} does not exist", tilt))
             continue
-        if has_stage and stage is None:
-            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, None, "bad_row", f"row {k + 2}: stage columns are not finite numbers"))
+        if stage_problem:
+            entries.append(FrameEntry(k, t_ns, cam_i, cam_j, None, "bad_row", f"row {k + 2}: stage columns {stage_problem}"))
             continue
         last_t = t_ns
         entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "ok", stage_tilt_rad=tilt))
@@ -272,6 +266,25 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         if problem:
             warnings.append(problem)
     return Recording(root, calibration, tuple(entries), has_stage, meta, truth, tuple(warnings), has_tilt)
+
+
+#: The largest stage position (µm: 1 km, beyond any stage) and tilt (rad) a row may hold: a rate from two frames'
+#: values stays a finite number
+_STAGE_LIMITS = (1e9, math.pi)
+
+
+def _stage_of(cells: list[str], has_tilt: bool) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """A row's stage position and tilts (None without the tilt columns), or (None, None, what is wrong with them)."""
+    try:
+        values = np.array([float(c) for c in cells])
+    except ValueError:
+        return None, None, "are not finite numbers"
+    if not np.isfinite(values).all():  # "nan", "inf": numbers to float(), no position
+        return None, None, "are not finite numbers"
+    stage, tilt = values[:3], values[3:] if has_tilt else None
+    if np.abs(stage).max() > _STAGE_LIMITS[0] or (tilt is not None and np.abs(tilt).max() > _STAGE_LIMITS[1]):
+        return None, None, f"are out of range (|position| <= {_STAGE_LIMITS[0]:g} um, |tilt| <= pi rad): {', '.join(cells)}"
+    return stage, tilt, ""
 
 
 def _read_truth(path: Path) -> tuple[tuple[TruthPose, ...], str]:

@@ -69,6 +69,19 @@ def test_the_tilt_columns_come_with_the_stage_columns_or_not_at_all(rec):
     assert not r.has_stage and not r.has_stage_tilt and all(f.stage_um is None and f.stage_tilt_rad is None for f in r.frames)
 
 
+def test_a_stage_value_out_of_any_stage_s_range_skips_its_row_and_names_it(rec):
+    # 1e308 is a finite float, but the rate from the frame before overflowed and the run ended on a non-finite pose
+    rows = _rows(rec)
+    header = rows[0]
+    rows[2][header.index("stage_tilt_x_rad")] = "1e308"
+    rows[4][header.index("stage_x_um")] = "-2e9"
+    _write_rows(rec, rows)
+    r = open_recording(rec)
+    assert [f.status for f in r.frames] == ["ok", "bad_row", "ok", "bad_row", "ok"]
+    assert r.frames[1].detail.startswith("row 3: stage columns are out of range") and "1e308" in r.frames[1].detail
+    assert r.frames[3].detail.startswith("row 5: stage columns are out of range")
+
+
 def test_a_stage_cell_that_is_nan_or_text_skips_its_row_and_names_it(rec):
     # a camera program writes "nan" when the stage did not answer; float() takes it, the stage position is none
     rows = _rows(rec)

@@ -275,3 +275,20 @@ def test_stage_tilt_columns_give_b_s_axis_as_the_average_of_every_frame(run_cli,
         stages = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/stage"])]
     assert len(stages) == 32 and stages[-1]["actual"]["tilt_rad"] == pytest.approx(_tilts_of(
         np.array([float(truth[(int(frames[-1]["t_ns"]), "b")][k]) for k in ("axis_x", "axis_y", "axis_z")])), abs=1e-15)
+
+
+def test_a_recording_whose_stage_columns_are_mangled_keeps_every_good_frame(run_cli, tmp_path):
+    # text, 1e308 (a finite float: the rate from the frame before would overflow), a short row, inf
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = rows_of(rec / "frames.csv")
+    bad = {1: ["1", "2", "3", "abc", "0"], 2: ["1", "2", "3", "1e308", "-1e308"], 3: ["1", "2", "3", ""], 4: ["1", "2", "3", "inf", "0"]}
+    with open(rec / "frames.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_ns", "cam_i", "cam_j", "stage_x_um", "stage_y_um", "stage_z_um", "stage_tilt_x_rad", "stage_tilt_y_rad"])
+        for k, r in enumerate(rows):
+            w.writerow([r["t_ns"], r["cam_i"], r["cam_j"], *bad.get(k, ["0", "0", "0", "0.01", "0.02"])])
+    code, out, _ = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--csv", tmp_path / "poses.csv", "--quiet")
+    assert code == 0
+    assert "frame 2: bad_row: row 4: stage columns are out of range" in out and "frame 3: bad_row: row 5: 7 fields, expected 8" in out
+    assert len(rows_of(tmp_path / "poses.csv")) == 2 * (len(rows) - 4)  # every other frame, both parts
