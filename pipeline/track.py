@@ -302,13 +302,15 @@ def _chi2(probability: float, dof: int) -> float:
 
 
 class _Recorded(NamedTuple):
-    """The recorded stage at one frame (``driven="stage_position"`` or ``"stage_pose"``): b's end centre (µm) and tilts
-    (rad, ``stage_pose`` only), with their rates from the frame before (µm/s, rad/s)."""
+    """The recorded stage at one frame (``driven="stage_position"`` or ``"stage_pose"``): b's end centre (µm) and its
+    velocity from the frame before (µm/s); with tilts (``stage_pose``), the tilts (rad), their rotation
+    (:func:`pipeline.motion_stage.tilt_rotation`) and b's angular velocity from the frame before (rad/s, world)."""
 
     position_um: np.ndarray
     velocity_um_s: np.ndarray
     tilt_rad: np.ndarray | None = None
-    tilt_rate_rad_s: np.ndarray | None = None
+    rotation: np.ndarray | None = None
+    omega_rad_s: np.ndarray | None = None
 
 
 _NO_STAGE = _Recorded(np.zeros(3), np.zeros(3))
@@ -374,7 +376,7 @@ class _Layout:
             center = x[self.p] + x[self.jitter] + stage.position_um
             if self.axis_jitter is None:
                 return np.concatenate([center, x[self.d]]), self._h
-            rotation = tilt_rotation(stage.tilt_rad)
+            rotation = stage.rotation
             h = self._h.copy()
             h[3:, self.d] = rotation
             return np.concatenate([center, rotation @ x[self.d] + x[self.axis_jitter]]), h
@@ -411,7 +413,7 @@ class _Layout:
         elif self.axis_jitter is not None:
             d = measured[3:]
             # d = R a: d' = omega x d (a is constant in the gripper)
-            axis, rate = d / math.sqrt(d.dot(d)), np.cross(tilt_rate_to_omega(stage.tilt_rad, stage.tilt_rate_rad_s), d)
+            axis, rate = d / math.sqrt(d.dot(d)), np.cross(stage.omega_rad_s, d)
         else:
             d = x[self.d]
             axis, rate = d / math.sqrt(d.dot(d)), x[self.dv] if len(self.dv) else np.zeros(3)  # np.linalg.norm's dot
@@ -734,7 +736,7 @@ class Tracker:
         if self.layout.axis_jitter is not None:
             d = z[3:] / math.sqrt(z[3:].dot(z[3:]))
             across = float(np.trace(r[3:, 3:]) - d @ r[3:, 3:] @ d)  # the two directions across the axis (not the floor)
-            self._tilt_spread.observe(tilt_rotation(self._stage.tilt_rad).T @ d, across / 2)  # (unit: no spread along it)
+            self._tilt_spread.observe(self._stage.rotation.T @ d, across / 2)  # (unit: no spread along it)
 
     def _start(self, z: np.ndarray, r: np.ndarray) -> bool:
         """(Re)start from a measurement; False when the driven filter's tilts cannot hold its axis (pointing down) or no
@@ -758,7 +760,7 @@ class Tracker:
             p0[np.ix_(lay.p, lay.jitter)] = p0[np.ix_(lay.jitter, lay.p)] = -var
         if lay.axis_jitter is not None:
             # the measured axis turned back into the gripper (its error: the measurement's and the tilts'), as the offset
-            rotation, var = tilt_rotation(self._stage.tilt_rad), self.tilt_var_rad2
+            rotation, var = self._stage.rotation, self.tilt_var_rad2
             x0[lay.d] = rotation.T @ z[3:]
             p0[np.ix_(lay.d, lay.d)] = rotation.T @ (r[3:, 3:] + var * np.eye(3)) @ rotation
             p0[np.ix_(lay.axis_jitter, lay.axis_jitter)] = var * np.eye(3)
@@ -975,11 +977,13 @@ class Tracker:
     def _recorded(self, u: np.ndarray) -> _Recorded:
         """The recorded stage of this frame from its position (and tilts) ``u``, the rates from the frame before."""
         dt, last, first = self.config.dt_s, self._stage, not self.history
-        position, tilt = u[:3], u[3:] if len(u) > 3 else None
-        rate = None
-        if tilt is not None:
-            rate = np.zeros(2) if first or last.tilt_rad is None else (tilt - last.tilt_rad) / dt
-        return _Recorded(position, np.zeros(3) if first else (position - last.position_um) / dt, tilt, rate)
+        position = u[:3]
+        velocity = np.zeros(3) if first else (position - last.position_um) / dt
+        if len(u) == 3:
+            return _Recorded(position, velocity)
+        tilt = u[3:]
+        rate = np.zeros(2) if first or last.tilt_rad is None else (tilt - last.tilt_rad) / dt
+        return _Recorded(position, velocity, tilt, tilt_rotation(tilt), tilt_rate_to_omega(tilt, rate))
 
     def _record(self, status: str, nis: float, u: np.ndarray | None, measurement, *, start: bool = False) -> TrackEstimate:
         """The step's estimate (and, with ``keep_history``, its history entry); ``u`` the input the step was predicted
@@ -1149,17 +1153,18 @@ class TrackStage:
         # the recorded stage positions give b's end centre only: its axis comes from the images alone (the IMM)
         self._axis_b = Tracker(config, keep_history=keep_history) if config.driven == "stage_position" else None
         self._steps: list[tuple[int, int, dict]] = []  # (t_ns, frame, {name: (history entry or None, diameter)})
-        self._cov: tuple[tuple | None, np.ndarray] = (None, np.zeros((6, 6)))  # the last measurement covariance and its R
+        self._cov: dict[str, tuple[tuple, np.ndarray]] = {}  # each part's last measurement covariance and its R
 
-    def _covariance(self, cov: tuple) -> np.ndarray:
-        """R (6 x 6, a new array: the filter adds the axis floor to it) of a message's covariance.
+    def _covariance(self, name: str, cov: tuple) -> np.ndarray:
+        """R (6 x 6, a new array: the filter adds the axis floor to it) of part ``name``'s covariance.
 
-        The array of the last covariance is kept: a source whose covariance does not change (the geometry-only
-        poses') gives the same tuple at every step.
+        Each part's array of its last covariance is kept: a source whose covariance does not change (the
+        geometry-only poses') gives the same tuple at every step.
         """
-        if cov is not self._cov[0]:
-            self._cov = (cov, np.array(cov).reshape(6, 6))
-        return self._cov[1].copy()
+        last = self._cov.get(name)
+        if last is None or cov is not last[0]:
+            last = self._cov[name] = (cov, np.array(cov).reshape(6, 6))
+        return last[1].copy()
 
     def _input_b(self, step) -> np.ndarray | None:
         """b's input over the interval that ends at this step (None: no input known)."""
@@ -1190,7 +1195,7 @@ class TrackStage:
             meas = raw.objects[name]
             # a message holds finite floats only (checked when it was built): the filters take them without a check
             if meas.end_center_um is not None and meas.cov is not None:
-                given = (np.array(meas.end_center_um + meas.axis), self._covariance(meas.cov))
+                given = (np.array(meas.end_center_um + meas.axis), self._covariance(name, meas.cov))
             else:
                 given = (None, None)
             axis_est = axis_index = None

@@ -146,7 +146,7 @@ def write_recording(scenario: Scenario, out_dir, *, force: bool = False, progres
             ]
             frame_row = [t_ns, *names] + ([_num(c) for c in commanded] if stage else [])
             if tilts:
-                frame_row += [_num(c) for c in tilts_of_axis(scenario.trajectory.pose_at(k / run.frame_rate_hz)[1])]
+                frame_row += [_num(c) for c in tilts_of_axis(scenario.commanded(k)[1])]
             truth_rows = [
                 [t_ns, name, *map(_num, part.end_center_um), *map(_num, part.axis), _num(part.diameter_um)]
                 for name, part in (("a", scene.a), ("b", scene.b))

@@ -225,6 +225,10 @@ class Scenario:
         """The generator of one frame's ``"noise"`` or ``"jitter"`` (frames render in any order alike)."""
         return np.random.default_rng([self.run.seed, {"noise": 1, "jitter": 2}[stream], index])
 
+    def commanded(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """b's commanded ``(end_center_um, axis)`` at frame ``index`` (the stage's reading: no jitter)."""
+        return self.trajectory.pose_at(index / self.run.frame_rate_hz)
+
     def scene(self, index: int) -> tuple[Scene, np.ndarray]:
         """The scene of frame ``index`` and b's commanded end centre (the stage reading), µm.
 
@@ -239,7 +243,7 @@ class Scenario:
         lamps' brightness follows the illumination's flicker at ``t``.
         """
         t_s = index / self.run.frame_rate_hz
-        center, axis = self.trajectory.pose_at(t_s)
+        center, axis = self.commanded(index)
         offset, tilt = np.zeros(3), np.zeros(3)
         jit = self.trajectory
         if jit.jitter_um > 0 or jit.jitter_deg > 0:
