@@ -185,6 +185,10 @@ class ServoSummary:
     dt_s : float
         Sample time (s).
     wall_s : float
+        Wall time of the whole run (s), from the log's creation to its last step.
+    first_step_s : float
+        Wall time until the first step was logged (s): the first detection over
+        both full frames and the compiled kernels' loading happen in it.
     """
 
     steps: int = 0
@@ -200,6 +204,7 @@ class ServoSummary:
     saturated_steps: int = 0
     dt_s: float = 0.02
     wall_s: float = 0.0
+    first_step_s: float = 0.0
 
     def real_time_factor(self) -> float:
         """Simulated time over wall time."""
@@ -411,6 +416,8 @@ def run_servo(
                 if step.frame % scenario.image_every and not step.messages.keys().isdisjoint(IMAGE_TOPICS):
                     step = step.without(IMAGE_TOPICS)
                 writer.write_step(step)
+                if monitor.summary.steps == 1:
+                    monitor.summary.first_step_s = time.perf_counter() - t0
                 bar.update()
 
             try:

@@ -27,8 +27,9 @@ def run(args) -> int:
     from pipeline.servo import load_servo_scenario, run_servo
 
     for name in ("geometry_steps", "rendered_steps"):
-        if getattr(args, name) < 0:
-            raise ValueError(f"--{name.replace('_', '-')}: expected a count >= 0, got {getattr(args, name)}")
+        if getattr(args, name) < 0 or getattr(args, name) == 1:
+            raise ValueError(f"--{name.replace('_', '-')}: expected 0 or a count >= 2 (the rate is the steps' after the "
+                             f"first), got {getattr(args, name)}")
     canny_ms = yardstick_ms()
     rows = []
     breakdown = {}
@@ -42,21 +43,24 @@ def run(args) -> int:
                 times: dict[str, float] = {}
                 summary = run_servo(sc, Path(tmp) / "bench.mcap", render=render if rendered else None, overwrite=True,
                                     progress=True, timings=times)
-                rate = summary.steps / summary.wall_s
+                # the camera's rate is the loop's once it runs: the first step (a first detection over both full
+                # frames, the compiled kernels loaded) is shown apart
+                rate = (summary.steps - 1) / (summary.wall_s - summary.first_step_s)
                 target = TARGET_GEOMETRY_STEPS_S if not rendered else 1.0 / scenario.dt_s
                 scaled = scaled_target(target, canny_ms, rate=True)
                 name = f"{Path(path).stem}, {label}"
-                rows.append([name, summary.steps, rate, target, scaled, rate / scaled, "met" if rate >= scaled else "NOT MET"])
+                rows.append([name, summary.steps, summary.first_step_s * 1e3, rate, target, scaled, rate / scaled,
+                             "met" if rate >= scaled else "NOT MET"])
                 breakdown[name] = {k: v / summary.steps * 1e6 for k, v in times.items()}
     print_table(
         "servo loop: steps per second with every stage logged (peer: the target rate; rendered: the paper's 50 Hz)",
-        ["loop", "steps", "steps/s", f"target at {QUIET_CANNY_MS:g} ms", "target scaled", "ratio", ""],
+        ["loop", "steps", "first step ms", "steps/s", f"target at {QUIET_CANNY_MS:g} ms", "target scaled", "ratio", ""],
         rows,
     )
-    print(f"target scaled: the target times {QUIET_CANNY_MS:g} ms / this run's yardstick")
+    print(f"steps/s: the steps after the first; target scaled: the target times {QUIET_CANNY_MS:g} ms / this run's yardstick")
     for label, parts in breakdown.items():
         print_table(
-            f"{label}: mean time per step",
+            f"{label}: mean time per step (the first included)",
             ["part", "µs/step"],
             [[("source (render)" if "rendered" in label and k == "source" else "log (sink)" if k == "sink" else k), v]
              for k, v in sorted(parts.items(), key=lambda kv: -kv[1])],

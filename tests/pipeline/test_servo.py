@@ -1,6 +1,7 @@
 """The servo loop on the synthetic stage, judged from the ground truth in its log."""
 
 import dataclasses
+import time
 from pathlib import Path
 
 import numpy as np
@@ -163,3 +164,39 @@ def test_a_short_rendered_run_goes_through_every_stage_and_replays_without_a_dif
     capsys.readouterr()
     assert main(["replay", str(log), "--rerun-from", "extract", "--diff"]) == 0
     assert "no differences" in capsys.readouterr().out
+
+
+class _SlowFirstCommand:
+    """A stage driver (the protocol alone) that holds still and takes 0.3 s over its first command."""
+
+    def __init__(self, pose):
+        self.pose, self.commands = pose, 0
+
+    def read_state(self):
+        from pipeline.motion_stage import StageReading
+
+        return StageReading(self.pose, np.zeros(5), "ok")
+
+    def command(self, velocity_um_s, tilt_rate_rad_s):
+        self.commands += 1
+        if self.commands == 1:
+            time.sleep(0.3)
+        return self.read_state()
+
+    def stop(self):
+        pass
+
+
+def test_the_first_steps_wall_time_is_measured_apart(tmp_path):
+    from pipeline.motion_stage import StagePose, tilt_from_axis
+
+    scenario, _ = load_servo_scenario(SCENARIOS / "paper-experiment.toml")
+    scenario = dataclasses.replace(scenario, duration_s=0.2)
+    driver = _SlowFirstCommand(StagePose(scenario.b.end_center_um, tilt_from_axis(scenario.b.axis)))
+    t0 = time.perf_counter()
+    summary = run_servo(scenario, tmp_path / "run.mcap", progress=False, driver=driver)
+    outside_s = time.perf_counter() - t0
+    # the first step holds the 0.3 s sleep; the other 9 geometry-only steps take milliseconds, far below 0.3 s
+    assert summary.steps == 10 and driver.commands == 10
+    assert 0.3 <= summary.first_step_s < summary.wall_s <= outside_s
+    assert summary.wall_s - summary.first_step_s < 0.3
