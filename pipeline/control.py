@@ -46,7 +46,7 @@ import numpy as np
 
 from microservo._validation import check_nonnegative, check_positive, check_vector
 from pipeline.messages import BodyState, ControlMessage
-from pipeline.motion_stage import axis_from_tilt, axis_jacobian, first_order_lag, tilt_from_axis, tilt_rate_to_omega
+from pipeline.motion_stage import axis_and_jacobian, axis_from_tilt, first_order_lag, tilt_from_axis, tilt_rate_to_omega
 
 __all__ = [
     "MODES",
@@ -347,16 +347,19 @@ class ControlStage:
             )
         tilt = tilt_from_axis(b.axis)
         x = np.concatenate([b.end_center_um, tilt])
+        # the state's axis (its tilts': _body's) and the tilts' Jacobian from one set of sines and cosines, unchecked: the
+        # tilts are tilt_from_axis's own finite floats
+        axis, jacobian = axis_and_jacobian(*tilt.tolist())
         # a pose without rates (not from the tracker) counts as at rest
         velocity = np.zeros(3) if b.velocity_um_s is None else np.asarray(b.velocity_um_s)
         axis_rate = np.zeros(3) if b.axis_rate_per_s is None else np.asarray(b.axis_rate_per_s)
-        v = np.concatenate([velocity, _tilt_rate(tilt, axis_rate)])
+        v = np.concatenate([velocity, _tilt_rate(jacobian, axis_rate)])
         cmd = _command(x, v, self.desired, report, a.axis, diameter_a, self.config)
         if not np.isfinite(cmd.u).all():
             # a non-finite command (from non-finite estimates) never reaches the stage
             zero = np.zeros(5)
             cmd = dataclasses.replace(cmd, mode="invalid_command", u_a=zero, u_d=zero, u=zero, detach_active=False)
-        state = _body(cmd.state)
+        state = BodyState.own(cmd.state[:3], axis)  # _body(cmd.state): cmd.state is x
         # the controller's own float arrays, the poses' time and frame (Python's ints): built without the checks
         return ControlMessage.own(
             poses.t_ns,
@@ -374,13 +377,12 @@ class ControlStage:
         )
 
 
-def _tilt_rate(tilt: np.ndarray, axis_rate: np.ndarray) -> np.ndarray:
-    """Tilt rates whose axis velocity best matches ``axis_rate`` (least squares over its 3 components).
+def _tilt_rate(j: np.ndarray, axis_rate: np.ndarray) -> np.ndarray:
+    """Tilt rates whose axis velocity best matches ``axis_rate`` (least squares over its 3 components), ``j`` the tilts'
+    :func:`~pipeline.motion_stage.axis_jacobian`.
 
-    The columns of :func:`~pipeline.motion_stage.axis_jacobian` are
-    orthogonal, so the least-squares solution is one projection per column.
+    Its columns are orthogonal, so the least-squares solution is one projection per column.
     """
-    j = axis_jacobian(tilt)
     return (j.T @ axis_rate) / np.maximum((j * j).sum(axis=0), 1e-300)
 
 

@@ -206,13 +206,12 @@ def pose_cylinder(end_center_um: tuple[float, ...], axis: tuple[float, ...], dia
     """The :class:`pipeline.collision.Cylinder` of a pose's fields (a message's tuples), for :func:`detect`.
 
     Cached: a part that stands still (a's true pose) is the same cylinder at
-    every step, built and checked once.  The cylinder is shared: read it, never change its arrays.
+    every step, built once.  The cylinder is shared: read it, never change its arrays.  A message holds finite
+    floats only (checked when it was built): the cylinder is built without checking them again.
     """
-    import numpy as np
-
     from pipeline.collision import Cylinder
 
-    return Cylinder(np.asarray(end_center_um), np.asarray(axis), diameter_um)
+    return Cylinder._of_finite(end_center_um, axis, diameter_um)
 
 
 def _pure(fn: Callable[..., Any]) -> Callable[..., Callable[[Step], Any]]:

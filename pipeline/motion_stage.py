@@ -104,8 +104,12 @@ def first_order_lag(dt_s: float, lag_s: float) -> tuple[float, float, float, flo
 
 def _tilt_trig(tilt_rad) -> tuple[float, float, float, float]:
     """cos theta_x, sin theta_x, cos theta_y, sin theta_y of tilts (theta_x, theta_y) (rad)."""
-    tx, ty = check_vector(tilt_rad, "tilt_rad", 2).tolist()
-    return math.cos(tx), math.sin(tx), math.cos(ty), math.sin(ty)
+    return _trig(*check_vector(tilt_rad, "tilt_rad", 2).tolist())
+
+
+def _trig(theta_x: float, theta_y: float) -> tuple[float, float, float, float]:
+    """:func:`_tilt_trig` of two floats the caller has checked (or computed) itself."""
+    return math.cos(theta_x), math.sin(theta_x), math.cos(theta_y), math.sin(theta_y)
 
 
 def _axis(cx: float, sx: float, cy: float, sy: float) -> np.ndarray:
@@ -138,7 +142,7 @@ def axis_and_jacobian(theta_x: float, theta_y: float) -> tuple[np.ndarray, np.nd
     The tilts are taken as they are, without :func:`axis_from_tilt`'s check: they are the caller's own state (a filter's,
     at every step).
     """
-    trig = math.cos(theta_x), math.sin(theta_x), math.cos(theta_y), math.sin(theta_y)
+    trig = _trig(theta_x, theta_y)
     return _axis(*trig), _jacobian(*trig)
 
 
@@ -173,7 +177,8 @@ class StagePose:
 
     @property
     def axis(self) -> np.ndarray:
-        return axis_from_tilt(self.tilt_rad)
+        """:func:`axis_from_tilt` of the pose's tilts (checked when the pose was built, or a stage's own finite state)."""
+        return _axis(*_trig(*self.tilt_rad.tolist()))
 
     @property
     def vector(self) -> np.ndarray:
@@ -411,14 +416,18 @@ class MotionStageStep:
 
     def __init__(self, stage: StageDriver):
         self.stage = stage
+        # a synthetic stage's readings are the simulation's own finite float arrays and status words (Record.own: without
+        # the checks); any other driver's go through the messages' checks
+        own = isinstance(stage, SyntheticStage)
+        self._state, self._message = (StageState.own, StageMessage.own) if own else (StageState, StageMessage)
 
     def __call__(self, step) -> StageMessage | None:
         control = step.messages.get("/control")
         if control is None:
             return None
         accepted = self.stage.command(control.u, control.u_tilt_rad_s or (0.0, 0.0))
-        commanded = StageState(accepted.pose.position_um, accepted.velocity[:3], accepted.pose.tilt_rad, accepted.velocity[3:])
+        commanded = self._state(accepted.pose.position_um, accepted.velocity[:3], accepted.pose.tilt_rad, accepted.velocity[3:])
         reading = self.stage.read_state()
-        actual = StageState(reading.pose.position_um, reading.velocity[:3], reading.pose.tilt_rad, reading.velocity[3:])
+        actual = self._state(reading.pose.position_um, reading.velocity[:3], reading.pose.tilt_rad, reading.velocity[3:])
         status = accepted.status if accepted.status != "ok" else reading.status
-        return StageMessage(step.t_ns, step.frame, status, commanded, actual)
+        return self._message(step.t_ns, step.frame, status, commanded, actual)
