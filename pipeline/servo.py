@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -138,10 +139,11 @@ def geometry_source(scenario: ServoScenario, stage: StageDriver, clock: Simulate
             if name not in measured:
                 raw[name] = ObjectPose(None, None, pose.diameter_um, "missing")
                 continue
-            center = tuple(c + next(draws) for c in pose.end_center_um)
-            axis = [d + next(draws) for d in pose.axis]
-            norm = math.sqrt(np.dot(axis, axis))  # np.linalg.norm's
-            raw[name] = ObjectPose.own(center, tuple(d / norm for d in axis), pose.diameter_um, "ok", cov)
+            # (map stops at the 3 coordinates without taking a fourth draw)
+            center = tuple(map(operator.add, pose.end_center_um, draws))
+            axis = np.array(list(map(operator.add, pose.axis, draws)))
+            norm = math.sqrt(axis.dot(axis))  # np.linalg.norm's
+            raw[name] = ObjectPose.own(center, axis / norm, pose.diameter_um, "ok", cov)
         # the source's own floats and ints (Record.own: without the checks), both parts in order
         yield Step(k, t_ns, {"/truth": truth, "/pose/raw": PosesMessage.own(t_ns, k, raw)})
 

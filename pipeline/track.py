@@ -246,9 +246,9 @@ class TrackConfig:
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected an integer >= 1, got {getattr(self, name)!r}")
 
-    @property
+    @functools.cached_property
     def gate(self) -> float:
-        """Largest accepted squared Mahalanobis distance."""
+        """Largest accepted squared Mahalanobis distance (computed once: the filters read it at every step)."""
         return _chi2(self.gate_probability, 6)
 
 

@@ -32,6 +32,7 @@ viewer matches them with the images and the transforms.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -125,10 +126,17 @@ def _vec3(p_um) -> Vector3:
     return Vector3(x=x * k, y=y * k, z=z * k)
 
 
-def _pose(position_um, local_axis, direction) -> Pose:
-    """Pose at ``position_um`` (µm) whose local ``local_axis`` points along ``direction``."""
+def _pose(position: Vector3, local_axis, direction) -> Pose:
+    """Pose at ``position`` (scene units: :func:`_vec3` of µm) whose local ``local_axis`` points along ``direction``."""
     x, y, z, w = quaternion_from_to(local_axis, direction)
-    return Pose(position=_vec3(position_um), orientation=Quaternion(x=x, y=y, z=z, w=w))
+    return Pose(position=position, orientation=Quaternion(x=x, y=y, z=z, w=w))
+
+
+@functools.lru_cache(maxsize=8)
+def _cylinder_size(diameter_um: float) -> Vector3:
+    """The drawn size of a cylinder of a diameter (built once: a part's diameter does not change; shared, as the colours are)."""
+    length_um = DRAWN_LENGTH_DIAMETERS * diameter_um
+    return Vector3(x=diameter_um * SCENE_UNITS_PER_UM, y=diameter_um * SCENE_UNITS_PER_UM, z=length_um * SCENE_UNITS_PER_UM)
 
 
 def scene_update(
@@ -154,20 +162,21 @@ def scene_update(
         length_um = DRAWN_LENGTH_DIAMETERS * p.diameter_um
         half_um = 0.5 * length_um
         centre_um = [c + half_um * d for c, d in zip(p.end_center_um, p.axis)]
-        size = Vector3(x=p.diameter_um * SCENE_UNITS_PER_UM, y=p.diameter_um * SCENE_UNITS_PER_UM, z=length_um * SCENE_UNITS_PER_UM)
-        cylinder = CylinderPrimitive(pose=_pose(centre_um, (0, 0, 1), p.axis), size=size, bottom_scale=1.0, top_scale=1.0, color=_COLORS[name])
+        cylinder = CylinderPrimitive(pose=_pose(_vec3(centre_um), (0, 0, 1), p.axis), size=_cylinder_size(p.diameter_um), bottom_scale=1.0,
+                                     top_scale=1.0, color=_COLORS[name])
         entities.append(
             SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id=name, metadata=_UNITS, cylinders=[cylinder])
         )
     if collision is not None and collision.contact_point_um is not None and "a" in ok:
         point_um = [c + x for c, x in zip(ok["a"].end_center_um, collision.contact_point_um)]
         d = 0.1 * ok["a"].diameter_um * SCENE_UNITS_PER_UM
-        sphere = SpherePrimitive(pose=_pose(point_um, (0, 0, 1), (0, 0, 1)), size=Vector3(x=d, y=d, z=d), color=_CONTACT)
+        sphere = SpherePrimitive(pose=_pose(_vec3(point_um), (0, 0, 1), (0, 0, 1)), size=Vector3(x=d, y=d, z=d), color=_CONTACT)
         entities.append(
             SceneEntity(timestamp=stamp, frame_id="world", lifetime=_FOREVER, frame_locked=False, id="contact", metadata=_UNITS, spheres=[sphere])
         )
     if control is not None:
         arrows = []
+        at = _vec3(control.state.end_center_um)  # both arrows start at b's end centre
         for u, color in ((control.u_a, _U_A), (control.u_d, _U_D)):
             u_arr = np.array(u)
             length_um = ARROW_SECONDS * math.sqrt(u_arr.dot(u_arr))  # np.linalg.norm's dot, without its dispatch
@@ -175,7 +184,7 @@ def scene_update(
                 scale = length_um * SCENE_UNITS_PER_UM
                 arrows.append(
                     ArrowPrimitive(
-                        pose=_pose(control.state.end_center_um, (1, 0, 0), u),
+                        pose=_pose(at, (1, 0, 0), u),
                         shaft_length=0.8 * scale,
                         shaft_diameter=0.05 * scale,
                         head_length=0.2 * scale,
