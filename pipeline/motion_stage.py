@@ -340,6 +340,7 @@ class SyntheticStage:
         lim = self.limits  # per-axis forms of the limits, for the 5-vectors of every step
         self._resolution = np.array([lim.resolution_um] * 3 + [lim.resolution_rad] * 2)
         self._max_rate = np.array([lim.max_speed_um_s] * 3 + [lim.max_tilt_rate_rad_s] * 2) if plant == "velocity" else np.inf
+        self._min_rate = -self._max_rate
         self._lo = np.concatenate([lim.travel_um[:, 0], -lim.tilt_range_rad])
         self._hi = np.concatenate([lim.travel_um[:, 1], lim.tilt_range_rad])
         self._x = pose.vector  # the stage's actual (continuous) state, 5
@@ -387,7 +388,7 @@ class SyntheticStage:
         if not np.isfinite(cmd).all():
             cmd = np.zeros(5)
             status = "invalid_command"
-        clipped = np.minimum(np.maximum(cmd, -self._max_rate), self._max_rate)  # np.clip, without its dispatch
+        clipped = np.minimum(np.maximum(cmd, self._min_rate), self._max_rate)  # np.clip, without its dispatch
         if status == "ok" and (clipped != cmd).any():
             status = "saturated"
         self._cmd = clipped

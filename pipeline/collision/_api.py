@@ -92,19 +92,19 @@ class Cylinder:
     def _of_finite(cls, end_center_um: tuple[float, ...], axis: tuple[float, ...], diameter_um: float) -> Cylinder:
         """The cylinder of a message's fields (tuples of 3 finite floats, checked when the message was built): the
         constructor without :func:`check_vector`'s checks, the axis normalised as :func:`check_unit_vector` does it (the
-        same numbers); a zero axis and the diameter are checked as the constructor checks them."""
-        center = np.array(end_center_um, dtype=np.float64)
+        same numbers); a zero axis and the diameter are checked as the constructor checks them.  The end centre and the
+        axis are views of the packed array."""
         v = np.array(axis, dtype=np.float64)
         norm = math.sqrt(v.dot(v))  # check_unit_vector's
         if not norm > 1e-300:
             raise ValueError(f"axis: expected a non-zero direction, got {v.tolist()}")
-        v = v / norm
         diameter = check_positive(diameter_um, "diameter_um")
+        packed = np.array([*end_center_um, *(v / norm).tolist(), diameter], dtype=np.float64)
         cylinder = object.__new__(cls)
-        object.__setattr__(cylinder, "end_center_um", center)
-        object.__setattr__(cylinder, "axis", v)
+        object.__setattr__(cylinder, "end_center_um", packed[:3])
+        object.__setattr__(cylinder, "axis", packed[3:6])
         object.__setattr__(cylinder, "diameter_um", diameter)
-        object.__setattr__(cylinder, "_packed", np.concatenate([center, v, [diameter]]))
+        object.__setattr__(cylinder, "_packed", packed)
         return cylinder
 
 
