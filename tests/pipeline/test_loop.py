@@ -121,3 +121,23 @@ def test_an_older_logs_flat_extract_keys_are_read_into_their_sub_table():
         stage_params({"extract": {"measure": {"search_px": "x"}}}, stage("extract"))
     with pytest.raises(InputError, match=r"config\['extract'\]\['detect'\]: unknown parameter 'size'"):
         stage_params({"extract": {"detect": {"size": 1}}}, stage("extract"))
+
+
+def test_a_messages_cylinder_is_the_checked_constructors_to_the_bit():
+    import numpy as np
+
+    from pipeline.collision import Cylinder
+    from pipeline.loop import pose_cylinder
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        center, axis = tuple(rng.normal(0.0, 3000.0, 3).tolist()), tuple(rng.normal(0.0, 1.0, 3).tolist())
+        diameter = float(rng.uniform(100.0, 5000.0))
+        fast, checked = pose_cylinder(center, axis, diameter), Cylinder(np.asarray(center), np.asarray(axis), diameter)
+        for name in ("end_center_um", "axis", "_packed"):
+            assert getattr(fast, name).tobytes() == getattr(checked, name).tobytes(), name
+        assert fast.diameter_um == checked.diameter_um
+    with pytest.raises(ValueError, match="axis: expected a non-zero direction"):
+        pose_cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1000.0)
+    with pytest.raises(ValueError, match="diameter_um: expected a number > 0"):
+        pose_cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.0)

@@ -171,3 +171,41 @@ def test_a_driver_written_against_the_protocol_alone_plugs_into_the_loop(tmp_pat
     moved = np.subtract(truth[-1], start)
     goal = np.subtract(scenario.desired_end_center_um, start)
     assert moved @ goal / np.linalg.norm(goal) > 1.0
+
+
+def test_the_plants_message_of_a_synthetic_stage_is_the_checked_one_and_another_drivers_is_checked():
+    from pipeline.loop import Step
+    from pipeline.messages import StageMessage, StageState
+    from pipeline.motion_stage import MotionStageStep
+
+    # the plant reads u and u_tilt_rad_s of /control only; 7000 µm/s and 0.3 rad/s are clipped (saturated)
+    control = type("Control", (), {"u": (300.0, -200.0, 7000.0), "u_tilt_rad_s": (0.01, -0.3)})()
+    step = Step(3, 60_000_000, {"/control": control})
+    stage = SyntheticStage(StagePose(np.array([10.0, 20.0, 30.0]), np.array([0.1, -0.05])), StageLimits(), lag_s=0.02)
+    stage.clock.t_s = 0.013
+    message = MotionStageStep(stage)(step)
+    # the same commands at the same time (the stage does not move between them): the checked construction of its readings
+    accepted = stage.command(control.u, control.u_tilt_rad_s)
+    reading = stage.read_state()
+    checked = StageMessage(step.t_ns, step.frame, accepted.status,
+                           StageState(accepted.pose.position_um, accepted.velocity[:3], accepted.pose.tilt_rad, accepted.velocity[3:]),
+                           StageState(reading.pose.position_um, reading.velocity[:3], reading.pose.tilt_rad, reading.velocity[3:]))
+    assert message.to_json() == checked.to_json() and message.status == "saturated"
+
+    class IntegerStage(VendorStage):
+        """A driver that reports its velocity as integers: the message's checks make them floats."""
+
+        def read_state(self):
+            return StageReading(StagePose(np.zeros(3), np.zeros(2)), np.arange(5), "ok")
+
+        def command(self, velocity_um_s, tilt_rate_rad_s):
+            return self.read_state()
+
+    other = MotionStageStep(IntegerStage((0.0, 0.0, 0.0), (0.0, 0.0)))(step)
+    assert other.actual.velocity_um_s == (0.0, 1.0, 2.0) and all(type(v) is float for v in other.commanded.velocity_um_s)
+
+
+def test_a_poses_axis_is_axis_from_tilt():
+    rng = np.random.default_rng(3)
+    for tilt in rng.uniform(-0.7, 0.7, (50, 2)):
+        assert StagePose(np.zeros(3), tilt).axis.tobytes() == axis_from_tilt(tilt).tobytes()
