@@ -101,10 +101,7 @@ class Cylinder:
         diameter = check_positive(diameter_um, "diameter_um")
         packed = np.array([*end_center_um, *(v / norm).tolist(), diameter], dtype=np.float64)
         cylinder = object.__new__(cls)
-        object.__setattr__(cylinder, "end_center_um", packed[:3])
-        object.__setattr__(cylinder, "axis", packed[3:6])
-        object.__setattr__(cylinder, "diameter_um", diameter)
-        object.__setattr__(cylinder, "_packed", packed)
+        cylinder.__dict__.update(end_center_um=packed[:3], axis=packed[3:6], diameter_um=diameter, _packed=packed)
         return cylinder
 
 
