@@ -98,7 +98,7 @@ class Step:
         """This step with ``message`` on ``topic`` (unchanged when ``message`` is None)."""
         if message is None:
             return self
-        return _step(self.frame, self.t_ns, {**self.messages, topic: message}, self.previous)
+        return Step(self.frame, self.t_ns, {**self.messages, topic: message}, self.previous)
 
     def with_outputs(self, stage: Stage, result) -> Step:
         """This step with a stage's result on its output topic(s) (a tuple of messages for several topics)."""
@@ -112,16 +112,7 @@ class Step:
     def without(self, topics: Iterable[str]) -> Step:
         """This step without the given topics."""
         drop = set(topics)
-        return _step(self.frame, self.t_ns, {t: m for t, m in self.messages.items() if t not in drop}, self.previous)
-
-
-def _step(frame: int, t_ns: int, messages: Mapping[str, Any], previous: Mapping[str, Any] | None) -> Step:
-    """``Step(frame, t_ns, messages, previous)`` of the loop's own values, without the frozen dataclass's ``__init__``
-    (an ``object.__setattr__`` per field, three times the rest of a step's copy; the loop makes several steps per
-    frame).  The step is as frozen as any other."""
-    step = object.__new__(Step)
-    step.__dict__.update(frame=frame, t_ns=t_ns, messages=messages, previous=previous)
-    return step
+        return Step(self.frame, self.t_ns, {t: m for t, m in self.messages.items() if t not in drop}, self.previous)
 
 
 @dataclass(frozen=True)
@@ -376,7 +367,7 @@ def run(
         if step is None:
             break
         if step.previous is None:
-            step = _step(step.frame, step.t_ns, step.messages, previous)
+            step = Step(step.frame, step.t_ns, step.messages, previous)
         if timings is not None:
             timings["source"] = timings.get("source", 0.0) + clock() - t0
         for s, fn in stages:

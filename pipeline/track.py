@@ -999,13 +999,8 @@ class Tracker:
 
 
 def _estimate_of(lay: _Layout, x, p, status, nis, coast, stage) -> TrackEstimate:
-    """The estimate of a filter's (x, P): its fields set at once, without the frozen dataclass's ``__init__`` (an
-    ``object.__setattr__`` per field; two estimates per step), as frozen as any other."""
     center, velocity, axis, axis_rate, cov = lay.pose(x, p, stage)
-    estimate = object.__new__(TrackEstimate)
-    estimate.__dict__.update(end_center_um=center, velocity_um_s=velocity, axis=axis, axis_rate_per_s=axis_rate, cov=cov, status=status,
-                             nis=nis, coast_steps=coast)
-    return estimate
+    return TrackEstimate(center, velocity, axis, axis_rate, cov, status, nis, coast)
 
 
 def _refiltered(tracker: Tracker, part: list, statuses: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
