@@ -66,7 +66,7 @@ class _Files:
 
     def __init__(self, paths: list[Path], origin: str, label: str):
         self.paths, self.origin, self.label, self.count = paths, origin, label, len(paths)
-        self.times_ns, self.time_base = None, ""
+        self.times_ns, self.time_base, self.time_problem = None, "", ""
         if all(p.suffix.lower() in TIFF_SUFFIXES for p in paths):
             times = [_first_page_time(p, label) for p in paths]
             if all(t is not None for t in times):
@@ -100,6 +100,7 @@ class _Stack:
         self.path, self.count = path, self.pages.count
         self.origin = f"{spec} (TIFF, {self.count} page{'s' if self.count != 1 else ''})"
         self.times_ns, self.time_base, self.bit_depth = self.pages.times_ns, self.pages.time_base, self.pages.bit_depth
+        self.time_problem = self.pages.time_problem
         self.interval_s = None
 
     def items(self, workers: int) -> Iterator[tuple]:
@@ -123,6 +124,7 @@ class _Video:
         rate = f" at {self.stream.fps:g} fps" if self.stream.fps else ""
         self.origin = f"{spec} (video, {self.count if self.count is not None else 'unknown number of'} frames{rate})"
         self.times_ns, self.time_base, self.bit_depth = "stream", "video timestamps", 8
+        self.time_problem = ""
         self.interval_s = 1.0 / self.stream.fps if self.stream.fps else None
 
     def items(self, workers: int) -> Iterator[tuple]:
@@ -246,7 +248,8 @@ class FilesSource(ClosingSource):
             self.time_base = f"camera {timed[0]}'s {self._cams[timed[0]].time_base}"
         else:
             self.close()
-            raise SourceError(f"{self.root}: the frames carry no times (image files have none): pass --fps HZ, the cameras' frame rate")
+            why = "; ".join(c.time_problem for c in self._cams.values() if c.time_problem) or "image files have none"
+            raise SourceError(f"{self.root}: the frames carry no times ({why}): pass --fps HZ, the cameras' frame rate")
         self._clock = None if fps is not None else timed[0]
 
     def describe(self) -> SourceDescription:

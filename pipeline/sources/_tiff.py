@@ -20,6 +20,7 @@ depth is OME ``SignificantBits`` or MicroManager ``BitDepth`` where present
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -34,6 +35,7 @@ _MICROMANAGER = 51123  # the MicroManagerMetadata tag: JSON per page
 _CFA_PHOTOMETRIC = 32803
 _CFA_PATTERN, _CFA_PATTERN_EXIF = 33422, 41730
 _TIME_UNITS_NS = {"s": 1e9, "ms": 1e6, "µs": 1e3, "us": 1e3, "ns": 1.0, "min": 60e9, "h": 3600e9}
+_MAX_NS = 2**63 - 1  # frame times are int64 ns (numpy's, the run log's)
 
 
 class TiffPages:
@@ -52,6 +54,10 @@ class TiffPages:
         Each page's time from the tags (see the module docstring), or None.
     time_base : str
         Which tag gave the times ("" without).
+    time_problem : str
+        Why a time tag the file holds gave no times (a value that is no
+        finite time from 0 to 2^63 - 1 ns: NaN, inf, text, a negative or huge
+        number), "" otherwise.
     bit_depth : int
 
     Raises
@@ -90,10 +96,11 @@ class TiffPages:
             raise SourceError(f"{label}: an ImageJ stack of {ij['images']} images in {len(self._pages)} page(s): cut short, or written "
                               "without a page per image as ImageJ does above 4 GB; not read (save it as an image sequence or an OME-TIFF)")
         self.count = len(self._pages)
+        self.time_problem = ""
         self.times_ns, self.time_base = self._times(ome, ij)
         mm = self._page_metadata(0) or {}
-        bits = (ome or {}).get("SignificantBits") or mm.get("BitDepth")
-        self.bit_depth = int(bits) if bits else int(self._pages[0].bitspersample)
+        bits = _bits((ome or {}).get("SignificantBits")) or _bits(mm.get("BitDepth"))
+        self.bit_depth = bits or int(self._pages[0].bitspersample)
 
     def _page_metadata(self, k: int) -> dict | None:
         tag = self._pages[k].tags.get(_MICROMANAGER)
@@ -101,19 +108,37 @@ class TiffPages:
 
     def _times(self, ome: dict | None, ij: dict) -> tuple[list[int] | None, str]:
         elapsed = [(self._page_metadata(k) or {}).get("ElapsedTime-ms") for k in range(self.count)]
-        times = [ms for ms in elapsed if isinstance(ms, (int, float))]
-        if len(times) == self.count:
-            return [int(round(ms * 1e6)) for ms in times], "MicroManager ElapsedTime-ms"
+        if any(ms is not None for ms in elapsed):
+            times = self._tag_times([(ms, 1e6) for ms in elapsed], "MicroManager ElapsedTime-ms")
+            if times is not None:
+                return times, "MicroManager ElapsedTime-ms"
         if ome is not None:
             planes = ome["planes"]
             if len(planes) == self.count and all("DeltaT" in p for p in planes):
-                return [int(round(float(p["DeltaT"]) * _unit(p.get("DeltaTUnit", "s"), self.label))) for p in planes], "OME Plane DeltaT"
+                times = self._tag_times([(p["DeltaT"], _unit(p.get("DeltaTUnit", "s"), self.label)) for p in planes], "OME Plane DeltaT")
+                if times is not None:
+                    return times, "OME Plane DeltaT"
             if "TimeIncrement" in ome:
-                step = float(ome["TimeIncrement"]) * _unit(ome.get("TimeIncrementUnit", "s"), self.label)
-                return [int(round(k * step)) for k in range(self.count)], "OME TimeIncrement"
-        if isinstance(ij.get("finterval"), (int, float)) and ij["finterval"] > 0:
-            return [int(round(k * ij["finterval"] * 1e9)) for k in range(self.count)], "ImageJ finterval"
+                step = (ome["TimeIncrement"], _unit(ome.get("TimeIncrementUnit", "s"), self.label))
+                times = self._tag_times([(step[0], k * step[1]) for k in range(self.count)], "OME TimeIncrement")
+                if times is not None:
+                    return times, "OME TimeIncrement"
+        if "finterval" in ij:
+            times = self._tag_times([(ij["finterval"], k * 1e9) for k in range(self.count)], "ImageJ finterval")
+            if times is not None and (self.count == 1 or times[1] > 0):
+                return times, "ImageJ finterval"
         return None, ""
+
+    def _tag_times(self, values: list[tuple], tag: str) -> list[int] | None:
+        """Each page's ``value * scale`` as integer ns, or None (the reason kept in :attr:`time_problem`) when one is no time."""
+        times = []
+        for k, (value, scale) in enumerate(values):
+            ns = _ns(value, scale)
+            if ns is None:
+                self.time_problem = self.time_problem or f"{self.label}: page {k}'s {tag} {value!r} is no time (expected a finite number >= 0)"
+                return None
+            times.append(ns)
+        return times
 
     def image(self, k: int) -> np.ndarray:
         """Page ``k`` as a grey image.
@@ -142,6 +167,28 @@ class TiffPages:
 
     def close(self) -> None:
         self._tif.close()
+
+
+def _ns(value, scale: float) -> int | None:
+    """``value * scale`` rounded to integer ns when ``value`` is a number (or its text) and that is a time from 0 to 2^63 - 1 ns."""
+    if isinstance(value, bool):
+        return None
+    try:
+        ns = float(value) * scale
+    except (TypeError, ValueError):
+        return None
+    return int(round(ns)) if math.isfinite(ns) and 0 <= ns <= _MAX_NS else None
+
+
+def _bits(value) -> int | None:
+    """A bit-depth tag's value as a count of bits (1 to 16, as text or a number), or None for anything else."""
+    if isinstance(value, bool):
+        return None
+    try:
+        bits = int(value)
+    except (TypeError, ValueError):
+        return None
+    return bits if 1 <= bits <= 16 else None
 
 
 def _unit(unit: str, label: str) -> float:

@@ -206,3 +206,27 @@ def test_an_entry_with_an_image_name_that_is_no_image_keeps_the_pairs_aligned(tm
     assert [f.status for f in frames] == ["ok"] * 3 + ["unreadable_image"] + ["ok"] * 4
     assert "img_4.png" in frames[3].detail
     assert all(np.array_equal(f.image_i, rendered.images["i"][k]) for k, f in enumerate(frames) if f.status == "ok")
+
+
+@pytest.mark.parametrize("tag", ["micromanager-nan", "micromanager-inf", "micromanager-true", "imagej-huge", "ome-increment-inf", "ome-delta-nan"])
+def test_a_time_tag_that_holds_no_time_is_named_and_fps_still_reads_the_stack(tmp_path, rendered, tag):
+    # tifffile writes the tags as a camera program with a broken clock would: NaN, inf, true, 1e300 s apart
+    for cam in ("i", "j"):
+        stack, path = np.stack(rendered.images[cam]), tmp_path / f"{cam}.tif"
+        if tag.startswith("micromanager"):
+            value = {"nan": float("nan"), "inf": float("inf"), "true": True}[tag.split("-")[1]]
+            with tifffile.TiffWriter(path) as w:
+                for page in stack:
+                    w.write(page, extratags=[(51123, "s", 0, json.dumps({"ElapsedTime-ms": value, "BitDepth": [12]}), True)])
+        elif tag == "imagej-huge":
+            tifffile.imwrite(path, stack, imagej=True, metadata={"axes": "TYX", "finterval": 1e300})
+        elif tag == "ome-increment-inf":
+            tifffile.imwrite(path, stack, ome=True, metadata={"axes": "TYX", "TimeIncrement": float("inf"), "SignificantBits": "twelve"})
+        else:
+            tifffile.imwrite(path, stack, ome=True, metadata={"axes": "TYX", "Plane": {"DeltaT": [float("nan")] * 8}})
+    with pytest.raises(SourceError, match=r"no times \(.*--cam-i i\.tif: page \d's .* is no time .*pass --fps HZ"):
+        FilesSource(tmp_path, "i.tif", "j.tif")
+    with FilesSource(tmp_path, "i.tif", "j.tif", fps=20.0) as source:
+        assert source.describe().cameras["i"].bit_depth == 8  # a bit depth tag that is no count of bits: the container's
+        frames = list(source.frames())
+    assert [f.status for f in frames] == ["ok"] * 8 and np.array_equal(frames[7].image_j, rendered.images["j"][7])
