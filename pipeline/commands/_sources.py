@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 SOURCE_HELP = ("a recording folder (frames.csv), a folder of camera files (with --cam-i/--cam-j), "
                "a ROS 2 bag folder or an .mcap file (with --topic-i/--topic-j)")
+
+#: ``--fps``'s range: frame times are integer ns, so at most 1e9 frames per second (faster, two frames share a time); at
+#: least one per 1e6 s (11.6 days, slower than any time-lapse), so that the track's sample time and its square stay finite
+MIN_FPS, MAX_FPS = 1e-6, 1e9
 
 
 def add_source_arguments(parser) -> None:
@@ -33,8 +39,10 @@ def open_source_of(args, *, calibration=None, workers: int | None = None):
 
     for name in ("fps", "diameter_a", "diameter_b"):
         value = getattr(args, name)
-        if value is not None and not value > 0:
-            raise ValueError(f"--{name.replace('_', '-')}: expected a number > 0, got {value}")
+        if value is not None and not 0 < value < math.inf:
+            raise ValueError(f"--{name.replace('_', '-')}: expected a finite number > 0, got {value}")
+    if args.fps is not None and not MIN_FPS <= args.fps <= MAX_FPS:
+        raise ValueError(f"--fps: expected a frame rate from {MIN_FPS:g} to {MAX_FPS:g} Hz (frames 1 ns to 11.6 days apart), got {args.fps:g}")
     if args.calibration is not None:
         calibration = load_calibration(args.calibration)
     return open_source(args.source, cam_i=args.cam_i, cam_j=args.cam_j, topic_i=args.topic_i, topic_j=args.topic_j, fps=args.fps,

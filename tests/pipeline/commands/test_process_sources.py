@@ -146,3 +146,15 @@ def test_nothing_usable_is_one_line_and_exit_2(run_cli_process, tmp_path, render
     first = result.stderr.splitlines()[0]
     assert first.startswith("microservo process: error: ") and message in result.stderr
     assert str(root if damage in ("no-fps", "no-calibration", "no-cameras", "bad-video") else tmp_path / "bag") in first
+
+
+@pytest.mark.parametrize("option, value", [("--fps", "inf"), ("--fps", "1e300"), ("--fps", "1e10"), ("--fps", "1e-300"),
+                                           ("--diameter-a", "inf"), ("--diameter-b", "nan")])
+def test_a_rate_or_diameter_beyond_what_a_run_can_hold_is_refused_by_name(run_cli, tmp_path, rendered, option, value):
+    # --fps inf gave a KeyError traceback (times all 0: non_increasing_time named the clock of no camera), 1e-300 an
+    # OverflowError in the track's dt**2, --diameter-a inf an error about the run configuration naming no option
+    root = write_folders(tmp_path / "data", rendered)
+    args = {"--fps": "20", "--diameter-a": "985", "--diameter-b": "985", option: value}
+    code, _, err = run_cli("process", root, "--cam-i", "left", "--cam-j", "right", "--calibration", rendered.calibration,
+                           *[x for kv in args.items() for x in kv], "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 2 and err.startswith(f"microservo process: error: {option}: expected a ") and "Traceback" not in err
