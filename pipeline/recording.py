@@ -17,7 +17,7 @@ Everything else is judged frame by frame: each :class:`FrameEntry` carries a
 status word, ``ok`` or the first problem found:
 
 ================================  =============================================
-``bad_row``                        the row has too few fields or t_ns is not an integer
+``bad_row``                        the row has too few fields or t_ns is not an integer from 0 to 2^63 - 1
 ``missing_image``                  a listed image file does not exist
 ``non_increasing_time``            t_ns is not after the last good frame's
 ``unreadable_image``               OpenCV cannot decode an image, or it is not 8/16-bit
@@ -160,11 +160,17 @@ class Recording:
             return None
 
 
-def _parse_int(text: str) -> int | None:
+#: The largest ``t_ns``: times are int64 ns (numpy's, the run log's)
+_MAX_T_NS = 2**63 - 1
+
+
+def _parse_t_ns(text: str) -> int | None:
+    """A ``t_ns`` cell as an integer from 0 to :data:`_MAX_T_NS`, or None."""
     try:
-        return int(text.strip())
+        t_ns = int(text.strip())
     except ValueError:
         return None
+    return t_ns if 0 <= t_ns <= _MAX_T_NS else None
 
 
 def open_recording(path, *, calibration: Calibration | None = None) -> Recording:
@@ -229,11 +235,12 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         if len(row) < need:
             entries.append(FrameEntry(k, None, None, None, None, "bad_row", f"row {k + 2}: {len(row)} fields, expected {need}"))
             continue
-        t_ns = _parse_int(row[col["t_ns"]])
+        t_ns = _parse_t_ns(row[col["t_ns"]])
         cam_i, cam_j = (root / row[col[c]].strip() for c in ("cam_i", "cam_j"))
         stage, tilt, stage_problem = _stage_of([row[col[c]] for c in stage_columns], has_tilt) if has_stage else (None, None, "")
         if t_ns is None:
-            entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer", tilt))
+            detail = f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer from 0 to 2^63 - 1"
+            entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", detail, tilt))
             continue
         if last_t is not None and t_ns <= last_t:
             entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "non_increasing_time", f"t_ns {t_ns} is not after {last_t}", tilt))

@@ -292,3 +292,20 @@ def test_a_recording_whose_stage_columns_are_mangled_keeps_every_good_frame(run_
     assert code == 0
     assert "frame 2: bad_row: row 4: stage columns are out of range" in out and "frame 3: bad_row: row 5: 7 fields, expected 8" in out
     assert len(rows_of(tmp_path / "poses.csv")) == 2 * (len(rows) - 4)  # every other frame, both parts
+
+
+def test_a_time_before_0_or_beyond_int64_ns_is_a_bad_row_and_every_other_frame_is_kept(run_cli, tmp_path):
+    # a first row at -50 ms ended the run at its first step (the log holds no time before 0: exit 2, no frame kept);
+    # a row at 10^30 ns an OverflowError traceback (the frame interval's int64 array)
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = list(csv.reader(open(rec / "frames.csv", newline="")))
+    rows[1][0], rows[-1][0] = "-50000000", str(10**30)
+    with open(rec / "frames.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    code, out, _ = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0
+    assert "frame 0: bad_row: row 2: t_ns '-50000000' is not an integer from 0 to 2^63 - 1" in out and "frame 11: bad_row: row 13:" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages(topics=["/cam_i/image"])]
+    assert len(times) == len(rows) - 3  # the header and the two bad rows
