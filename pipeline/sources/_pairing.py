@@ -38,7 +38,7 @@ def pair_by_stamp(stamps: dict[str, list[int | None]], names: dict[str, str]) ->
     Parameters
     ----------
     stamps : dict of str to list of (int or None)
-        Each camera's stamps (ns) in the order its frames were read (None: unreadable).
+        Each camera's stamps (ns) in the order its frames were read (None: unreadable, or no time from 0 to 2^63 - 1 ns).
     names : dict of str to str
         How a camera's frames are named in details (a topic).
 
@@ -62,7 +62,8 @@ def pair_by_stamp(stamps: dict[str, list[int | None]], names: dict[str, str]) ->
     unique: dict[str, tuple[np.ndarray, np.ndarray]] = {}
     for cam, values in stamps.items():
         readable = [(t, k) for k, t in enumerate(values) if t is not None]
-        slots += [Slot(None, {cam: k}, "unreadable_image", f"{names[cam]} message {k}: no readable stamp") for k, t in enumerate(values) if t is None]
+        no_stamp = "no readable stamp from 0 to 2^63 - 1 ns"
+        slots += [Slot(None, {cam: k}, "unreadable_image", f"{names[cam]} message {k}: {no_stamp}") for k, t in enumerate(values) if t is None]
         readable.sort()
         keep_t: list[int] = []
         keep_k: list[int] = []

@@ -251,3 +251,35 @@ def test_a_damaged_metadata_yaml_is_one_line(tmp_path, rendered):
     with pytest.raises(SourceError, match=r"bag: rosbags cannot open the bag: Could not load YAML") as info:
         BagSource(bag, "/i", "/j")
     assert "\n" not in str(info.value)
+
+
+def test_a_stamp_before_1970_or_beyond_int64_ns_is_a_frame_status_and_the_other_pairs_are_kept(tmp_path, rendered):
+    # a bag's stamp of sec = -1 ended process at its first step (the log holds no time before 0) with no frame kept;
+    # Foxglove JSON's sec = 10^12 (after 2262) an OverflowError traceback in the pairing's int64 arrays
+    t = stamps(rendered)
+    left = [(s, ros_image(img, s if k else -1_000_000_000)) for k, (s, img) in enumerate(zip(t, rendered.images["i"]))]
+    right = [(s, ros_image(img, s)) for s, img in zip(t, rendered.images["j"])]
+    bag = write_bag(tmp_path / "bag", StoragePlugin.SQLITE3, {"/i": (Image.__msgtype__, left), "/j": (Image.__msgtype__, right)})
+
+    from mcap.writer import Writer as McapWriter
+
+    path = tmp_path / "fox-json.mcap"
+    with open(path, "wb") as f:
+        w = McapWriter(f)
+        w.start()
+        schema = w.register_schema("foxglove.RawImage", "jsonschema", json.dumps({"type": "object"}).encode())
+        ids = {cam: w.register_channel(f"/{cam}", "json", schema) for cam in "ij"}
+        for k, s in enumerate(t):
+            for cam in "ij":
+                a = rendered.images[cam][k]
+                sec = 10**12 if (cam, k) == ("i", 5) else s // 10**9
+                msg = {"timestamp": {"sec": sec, "nsec": s % 10**9}, "width": a.shape[1], "height": a.shape[0], "encoding": "mono8",
+                       "step": a.shape[1], "data": base64.b64encode(a.tobytes()).decode()}
+                w.add_message(ids[cam], log_time=s, data=json.dumps(msg).encode(), publish_time=s)
+        w.finish()
+    for source, bad in ((BagSource(bag, "/i", "/j"), 0), (McapSource(path, "/i", "/j"), 5)):
+        with source:
+            frames = list(source.frames())
+        ok = [f for f in frames if f.status == "ok"]
+        assert [f.t_ns for f in ok] == [s for k, s in enumerate(t) if k != bad]  # every other pair, camera j's partner unpaired
+        assert f"/i message {bad}: no readable stamp from 0 to 2^63 - 1 ns" in [f.detail for f in frames if f.status == "unreadable_image"]
