@@ -153,11 +153,26 @@ class Recording:
         return tuple(f for f in self.frames if f.status == "ok")
 
     def diameter_um(self, name: str) -> float | None:
-        """Diameter of object ``name`` from ``meta.json``, or None."""
-        try:
-            return float(self.meta["objects"][name]["diameter_um"])
-        except (TypeError, KeyError, ValueError):
-            return None
+        """Diameter of object ``name`` from ``meta.json``, or None (also for one that is no diameter: see :func:`_meta_diameter`)."""
+        return _meta_diameter(self.meta, name)[0]
+
+
+def _meta_diameter(meta: dict | None, name: str) -> tuple[float | None, str]:
+    """``meta.json``'s diameter of object ``name`` (µm) and "", or None and what is wrong with a value that is there.
+
+    A diameter is a finite number > 0 (or its text); NaN, inf, 0, a negative number or ``true`` is none.
+    """
+    try:
+        value = meta["objects"][name]["diameter_um"]  # type: ignore[index]
+    except (TypeError, KeyError, IndexError):
+        return None, ""
+    try:
+        d = float(value) if not isinstance(value, bool) else math.nan
+    except (TypeError, ValueError):
+        d = math.nan
+    if 0 < d < math.inf:
+        return d, ""
+    return None, f"objects.{name}.diameter_um: expected a diameter > 0 um, got {value!r}; measured from the images instead"
 
 
 #: The largest ``t_ns``: times are int64 ns (numpy's, the run log's)
@@ -266,6 +281,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         except (OSError, ValueError, RecursionError) as exc:
             warnings.append(f"{meta_path}: ignored: {exc}")
             meta = None
+    warnings += [f"{meta_path}: {problem}" for name in ("a", "b") if (problem := _meta_diameter(meta, name)[1])]
     truth = ()
     truth_path = root / "truth.csv"
     if truth_path.is_file():

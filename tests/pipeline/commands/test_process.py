@@ -309,3 +309,20 @@ def test_a_time_before_0_or_beyond_int64_ns_is_a_bad_row_and_every_other_frame_i
     with open(tmp_path / "run.mcap", "rb") as f:
         times = [m.log_time for _, _, m in make_reader(f).iter_messages(topics=["/cam_i/image"])]
     assert len(times) == len(rows) - 3  # the header and the two bad rows
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -985.0, True])
+def test_a_meta_json_diameter_that_is_no_diameter_is_a_warning_and_measured(run_cli, tmp_path, value):
+    # NaN and inf (json.dump writes them) ended process with an error about the run configuration, naming no file;
+    # -985 and true were taken as diameters: a not found in every frame
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    meta = json.loads((rec / "meta.json").read_text())
+    meta["objects"]["a"]["diameter_um"] = value
+    (rec / "meta.json").write_text(json.dumps(meta))
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert f"warning: {rec / 'meta.json'}: objects.a.diameter_um: expected a diameter > 0 um, got {value!r}" in out
+    assert "diameter a: 984.9" in out and "(measured: median of 10 frames)" in out and "/pose/raw a: ok 12" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/cam_i/image"])) == 12
