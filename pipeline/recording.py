@@ -320,16 +320,19 @@ def _read_truth(path: Path) -> tuple[tuple[TruthPose, ...], str]:
                 return (), f"{path}: ignored: expected the columns {','.join(TRUTH_COLUMNS)}, got {','.join(reader.fieldnames or [])}"
             for row in reader:
                 try:
-                    out.append(
-                        TruthPose(
-                            int(row["t_ns"]),
-                            row["object"],
-                            np.array([float(row[k]) for k in ("x_um", "y_um", "z_um")]),
-                            np.array([float(row[k]) for k in ("axis_x", "axis_y", "axis_z")]),
-                            float(row["diameter_um"]),
-                        )
+                    pose = TruthPose(
+                        int(row["t_ns"]),
+                        row["object"],
+                        np.array([float(row[k]) for k in ("x_um", "y_um", "z_um")]),
+                        np.array([float(row[k]) for k in ("axis_x", "axis_y", "axis_z")]),
+                        float(row["diameter_um"]),
                     )
                 except (TypeError, ValueError):
+                    bad += 1
+                    continue
+                if np.isfinite([*pose.end_center_um, *pose.axis, pose.diameter_um]).all():  # "nan", "inf": numbers to float(), no pose
+                    out.append(pose)
+                else:
                     bad += 1
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         return (), f"{path}: ignored: {exc}"

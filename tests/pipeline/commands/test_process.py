@@ -326,3 +326,19 @@ def test_a_meta_json_diameter_that_is_no_diameter_is_a_warning_and_measured(run_
     assert "diameter a: 984.9" in out and "(measured: median of 10 frames)" in out and "/pose/raw a: ok 12" in out
     with open(tmp_path / "run.mcap", "rb") as f:
         assert sum(1 for _ in make_reader(f).iter_messages(topics=["/cam_i/image"])) == 12
+
+
+def test_a_truth_csv_row_of_nan_or_inf_is_skipped_with_a_warning(run_cli, tmp_path):
+    # truth.csv is optional: a row of "nan" (a number to float()) ended process with an error naming no file
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = list(csv.reader(open(rec / "truth.csv", newline="")))
+    rows[1][2], rows[4][8] = "nan", "inf"
+    with open(rec / "truth.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert f"warning: {rec / 'truth.csv'}: 2 unreadable row(s) skipped" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        truth = [m for _, _, m in make_reader(f).iter_messages(topics=["/truth"])]
+    assert len(truth) == 10  # both parts' rows at t = 0 and at the second frame are incomplete: no /truth there
