@@ -225,7 +225,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
     if not frames_path.is_file():
         raise RecordingError(f"{root}: missing frames.csv")
     try:
-        with open(frames_path, newline="", encoding="utf-8") as f:
+        with open(frames_path, newline="", encoding="utf-8-sig") as f:  # -sig: a spreadsheet's byte order mark is no part of the header
             rows = list(csv.reader(f))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise RecordingError(f"{frames_path}: cannot be read: {exc}") from None
@@ -314,7 +314,7 @@ def _read_truth(path: Path) -> tuple[tuple[TruthPose, ...], str]:
     out = []
     bad = 0
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
             if reader.fieldnames is None or any(k not in reader.fieldnames for k in TRUTH_COLUMNS):
                 return (), f"{path}: ignored: expected the columns {','.join(TRUTH_COLUMNS)}, got {','.join(reader.fieldnames or [])}"

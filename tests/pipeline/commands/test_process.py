@@ -342,3 +342,20 @@ def test_a_truth_csv_row_of_nan_or_inf_is_skipped_with_a_warning(run_cli, tmp_pa
     with open(tmp_path / "run.mcap", "rb") as f:
         truth = [m for _, _, m in make_reader(f).iter_messages(topics=["/truth"])]
     assert len(truth) == 10  # both parts' rows at t = 0 and at the second frame are incomplete: no /truth there
+
+
+def test_a_frames_csv_and_truth_csv_with_a_byte_order_mark_are_read(run_cli, tmp_path):
+    # a spreadsheet's "CSV UTF-8" (and pandas' encoding="utf-8-sig") starts with a BOM: the header's first column read
+    # as "\ufefft_ns", and the recording was refused with "header lacks column(s) t_ns ... got t_ns,cam_i,cam_j"
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    for name in ("frames.csv", "truth.csv"):
+        rows = list(csv.reader(open(rec / name, newline="")))
+        with open(rec / name, "w", newline="", encoding="utf-8-sig") as f:
+            csv.writer(f).writerows(rows)
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert "warning" not in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(topics=["/cam_i/image", "/truth"])]
+    assert topics.count("/cam_i/image") == 12 and topics.count("/truth") == 12

@@ -1,0 +1,18 @@
+"""``--stage-csv``: b's stage positions per frame index or time, as a stage controller's or a spreadsheet's CSV writes them.
+
+The files are written with the csv module, as such programs write them.
+"""
+
+import csv
+
+import numpy as np
+
+from pipeline.sources import read_stage_csv
+
+
+def test_a_stage_csv_with_a_byte_order_mark_is_read(tmp_path):
+    # a spreadsheet's "CSV UTF-8" starts with a BOM: the header's first column read as "\ufeffframe" and the file was refused
+    with open(tmp_path / "stage.csv", "w", newline="", encoding="utf-8-sig") as f:
+        csv.writer(f).writerows([["frame", "stage_x_um", "stage_y_um", "stage_z_um"], [0, 1.5, 2, 3], [1, -400, 0, 0]])
+    table = read_stage_csv(tmp_path / "stage.csv")
+    assert table.key == "frame" and table.keys.tolist() == [0, 1] and np.array_equal(table.positions_um, [[1.5, 2, 3], [-400, 0, 0]])
