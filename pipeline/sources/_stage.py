@@ -13,6 +13,7 @@ from microservo.errors import SourceError
 __all__ = ["StageTable", "read_stage_csv"]
 
 _STAGE_COLUMNS = ("stage_x_um", "stage_y_um", "stage_z_um")
+_MAX_KEY = 2**63 - 1  # frame indices and times are int64 (numpy's, the run log's)
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +81,9 @@ def read_stage_csv(path) -> StageTable:
             p = [float(row[c]) for c in cols[1:]]
         except (IndexError, ValueError):
             skipped.append(f"row {n}: {','.join(row)!r} is not {key} and three numbers")
+            continue
+        if not 0 <= k <= _MAX_KEY:
+            skipped.append(f"row {n}: {key} {k} is not from 0 to 2^63 - 1")
             continue
         if not np.all(np.isfinite(p)):
             skipped.append(f"row {n}: a stage position that is not finite")

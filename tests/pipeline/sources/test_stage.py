@@ -16,3 +16,12 @@ def test_a_stage_csv_with_a_byte_order_mark_is_read(tmp_path):
         csv.writer(f).writerows([["frame", "stage_x_um", "stage_y_um", "stage_z_um"], [0, 1.5, 2, 3], [1, -400, 0, 0]])
     table = read_stage_csv(tmp_path / "stage.csv")
     assert table.key == "frame" and table.keys.tolist() == [0, 1] and np.array_equal(table.positions_um, [[1.5, 2, 3], [-400, 0, 0]])
+
+
+def test_a_row_whose_frame_or_time_is_beyond_int64_is_skipped_and_listed(tmp_path):
+    # t_ns 10^30 gave an OverflowError traceback (the keys' int64 array) and calibrate ended without a line naming the file
+    with open(tmp_path / "stage.csv", "w", newline="") as f:
+        csv.writer(f).writerows([["t_ns", "stage_x_um", "stage_y_um", "stage_z_um"], [0, 1, 2, 3], [10**30, 4, 5, 6], [-5, 7, 8, 9], [100, 0, 0, 1]])
+    table = read_stage_csv(tmp_path / "stage.csv")
+    assert table.keys.tolist() == [0, 100] and np.array_equal(table.positions_um, [[1, 2, 3], [0, 0, 1]])
+    assert table.skipped == (f"row 3: t_ns {10**30} is not from 0 to 2^63 - 1", "row 4: t_ns -5 is not from 0 to 2^63 - 1")
