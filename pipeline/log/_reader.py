@@ -43,7 +43,7 @@ from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.reader import SeekingReader
+from mcap.reader import FOOTER_SIZE, SeekingReader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 from mcap_protobuf.decoder import DecoderFactory
@@ -65,6 +65,8 @@ from pipeline.messages import MESSAGE_TYPES, Record
 __all__ = ["Run", "Salvage", "TopicInfo", "LoggedMessage", "open_run"]
 
 _MAGIC = b"\x89MCAP0\r\n"
+#: The smallest file with a footer: both magics around it (mcap's get_summary seeks this far back from the end)
+_MIN_COMPLETE = 2 * len(_MAGIC) + FOOTER_SIZE
 _PROTOBUF_SCHEMAS = {"foxglove.RawImage", "foxglove.CompressedImage", "foxglove.ImageAnnotations", "foxglove.SceneUpdate",
                      "foxglove.FrameTransforms"}
 _IMAGE_DTYPES = {"mono8": np.dtype(np.uint8), "8UC1": np.dtype(np.uint8), "mono16": np.dtype("<u2"), "16UC1": np.dtype("<u2")}
@@ -396,6 +398,8 @@ def _open_complete(path: Path) -> Run | None:
     """The run read through its summary, or None when the footer or summary is missing or damaged."""
     try:
         with open(path, "rb") as f:
+            if f.seek(0, 2) < _MIN_COMPLETE:  # a file cut right after its magic ends in the magic too
+                return None
             f.seek(-len(_MAGIC), 2)
             if f.read() != _MAGIC:
                 return None
@@ -420,6 +424,9 @@ def _summary_definitions(path: Path) -> tuple[dict, dict]:
     """A complete file's schemas and channels by id, from its summary (empty for a file without a valid one)."""
     try:
         with open(path, "rb") as f:
+            if f.seek(0, 2) < _MIN_COMPLETE:
+                return {}, {}
+            f.seek(0)
             summary = SeekingReader(f).get_summary()
     except (McapError, struct.error, ValueError, EOFError):
         return {}, {}

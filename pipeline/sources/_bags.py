@@ -305,10 +305,13 @@ class McapSource(_PairedTopics):
 
     def _topics(self) -> dict:
         """Topic -> (schema name, message count, encoding): from the summary, or by reading a file without a usable one."""
-        from mcap.reader import make_reader
+        from mcap.reader import FOOTER_SIZE, MAGIC_SIZE, make_reader
 
         try:
-            summary = make_reader(self._file).get_summary()
+            # a file too short for a footer (cut right after its magic) would make the reader seek before its start
+            short = self._file.seek(0, 2) < 2 * MAGIC_SIZE + FOOTER_SIZE
+            self._file.seek(0)
+            summary = None if short else make_reader(self._file).get_summary()
         except self._errors:
             summary = None  # no footer (an interrupted recording): read from the start instead
         self._seekable = summary is not None

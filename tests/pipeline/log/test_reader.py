@@ -228,3 +228,18 @@ def test_a_protobuf_schema_that_does_not_load_is_named_and_the_rest_kept(tmp_pat
     run = open_run(path)
     assert [m.topic for m in run.messages()] == ["/truth", "/truth"]
     assert len(run.problems) == 2 and all("topic '/scene': schema 'foxglove.SceneUpdate' does not load (damaged?)" in p for p in run.problems)
+
+
+@pytest.mark.parametrize("cut", [8, 16])
+def test_a_log_cut_within_its_first_bytes_is_named(tmp_path, cut):
+    # a writer killed right after its magic (or one whose header was cut) leaves a file that ends in the magic too:
+    # mcap's summary reader seeked before the file's start and the error was "[Errno 22] Invalid argument", naming nothing
+    path = tmp_path / "cut.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.finish()
+    data = path.read_bytes()
+    path.write_bytes(data[:8] * (cut // 8))
+    with pytest.raises(TruncatedLogError, match=rf"cut.mcap: no valid footer and no complete message: stopped at byte \d+ of {cut}"):
+        open_run(path)

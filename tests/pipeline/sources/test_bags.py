@@ -283,3 +283,18 @@ def test_a_stamp_before_1970_or_beyond_int64_ns_is_a_frame_status_and_the_other_
         ok = [f for f in frames if f.status == "ok"]
         assert [f.t_ns for f in ok] == [s for k, s in enumerate(t) if k != bad]  # every other pair, camera j's partner unpaired
         assert f"/i message {bad}: no readable stamp from 0 to 2^63 - 1 ns" in [f.detail for f in frames if f.status == "unreadable_image"]
+
+
+def test_an_mcap_file_cut_right_after_its_magic_is_named(tmp_path):
+    # the file ends in the magic as a complete one does: mcap's summary reader seeked before its start ("[Errno 22]
+    # Invalid argument", naming nothing)
+    from mcap.writer import Writer as McapWriter
+
+    path = tmp_path / "rig.mcap"
+    with open(path, "wb") as f:
+        w = McapWriter(f)
+        w.start()
+        w.finish()
+    path.write_bytes(path.read_bytes()[:8])
+    with pytest.raises(SourceError, match=r"rig.mcap: not a readable MCAP file: no message could be read"):
+        McapSource(path, "/i", "/j")
