@@ -175,6 +175,25 @@ def _meta_diameter(meta: dict | None, name: str) -> tuple[float | None, str]:
     return None, f"objects.{name}.diameter_um: expected a diameter > 0 um, got {value!r}; measured from the images instead"
 
 
+def _csv_rows(f) -> list[list[str] | str]:
+    """Every row of a CSV file; for a row the csv module cannot read (a field beyond its limit: a stray quote's), why.
+
+    The csv reader goes on with the next line after such a row, so the rows after it are kept.
+    """
+    reader = csv.reader(f)
+    rows: list[list[str] | str] = []
+    while True:
+        line = reader.line_num
+        try:
+            rows.append(next(reader))
+        except StopIteration:
+            return rows
+        except csv.Error as exc:
+            if reader.line_num == line:  # nothing read: the reader cannot go on
+                return rows
+            rows.append(str(exc))
+
+
 #: The largest ``t_ns``: times are int64 ns (numpy's, the run log's)
 _MAX_T_NS = 2**63 - 1
 
@@ -226,11 +245,13 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         raise RecordingError(f"{root}: missing frames.csv")
     try:
         with open(frames_path, newline="", encoding="utf-8-sig") as f:  # -sig: a spreadsheet's byte order mark is no part of the header
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            rows = _csv_rows(f)
+    except (OSError, UnicodeDecodeError) as exc:
         raise RecordingError(f"{frames_path}: cannot be read: {exc}") from None
     if not rows:
         raise RecordingError(f"{frames_path}: empty (expected the header t_ns,cam_i,cam_j)")
+    if isinstance(rows[0], str):
+        raise RecordingError(f"{frames_path}: the header cannot be read: {rows[0]}")
     header = [h.strip() for h in rows[0]]
     missing = [c for c in FRAMES_COLUMNS if c not in header]
     if missing:
@@ -239,7 +260,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
     has_stage = all(c in col for c in STAGE_COLUMNS)
     has_tilt = has_stage and all(c in col for c in STAGE_TILT_COLUMNS)
     stage_columns = STAGE_COLUMNS + STAGE_TILT_COLUMNS if has_tilt else STAGE_COLUMNS if has_stage else ()
-    data = [r for r in rows[1:] if any(cell.strip() for cell in r)]
+    data = [r for r in rows[1:] if isinstance(r, str) or any(cell.strip() for cell in r)]
     if not data:
         raise RecordingError(f"{frames_path}: no frames (only a header)")
 
@@ -247,6 +268,9 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
     last_t = None
     need = max(col[c] for c in FRAMES_COLUMNS + stage_columns) + 1
     for k, row in enumerate(data):
+        if isinstance(row, str):
+            entries.append(FrameEntry(k, None, None, None, None, "bad_row", f"row {k + 2}: cannot be read: {row}"))
+            continue
         if len(row) < need:
             entries.append(FrameEntry(k, None, None, None, None, "bad_row", f"row {k + 2}: {len(row)} fields, expected {need}"))
             continue

@@ -359,3 +359,18 @@ def test_a_frames_csv_and_truth_csv_with_a_byte_order_mark_are_read(run_cli, tmp
     with open(tmp_path / "run.mcap", "rb") as f:
         topics = [c.topic for _, c, _ in make_reader(f).iter_messages(topics=["/cam_i/image", "/truth"])]
     assert topics.count("/cam_i/image") == 12 and topics.count("/truth") == 12
+
+
+def test_a_frames_csv_row_beyond_the_csv_field_limit_is_a_bad_row_and_the_rows_after_it_are_kept(run_cli, tmp_path):
+    # a cell of 200 000 characters (junk written into the file) stopped the csv reader: the whole recording was refused
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = list(csv.reader(open(rec / "frames.csv", newline="")))
+    rows.insert(4, ["175000000", "x" * 200_000, "cam_j/000003.png"])
+    with open(rec / "frames.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert "frame 3: bad_row: row 5: cannot be read: field larger than field limit" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/cam_i/image"])) == 12
