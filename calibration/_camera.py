@@ -93,8 +93,12 @@ class Camera:
         object.__setattr__(self, "jacobian_px_per_um", readonly(jac))
         object.__setattr__(self, "origin_px", readonly(check_array(self.origin_px, "origin_px", (2,))))
         object.__setattr__(self, "image_size_px", _check_image_size(self.image_size_px, "image_size_px"))
-        w = np.cross(jac[0], jac[1])
-        object.__setattr__(self, "_viewing_direction", readonly(w / np.linalg.norm(w)))
+        with np.errstate(over="ignore", invalid="ignore"):
+            w = np.cross(jac[0], jac[1])
+            w = w / np.linalg.norm(w)
+        if not np.isfinite(w).all():  # entries near the float range's end (1e300): their products overflow
+            raise ValueError(f"jacobian_px_per_um: expected entries whose products are finite, got {jac.tolist()}")
+        object.__setattr__(self, "_viewing_direction", readonly(w))
 
     @property
     def viewing_direction(self) -> np.ndarray:

@@ -69,6 +69,8 @@ def _edit(doc, dotted, value):
         ("cameras.j.origin_px", [float("nan"), 2], "cameras.j.origin_px: expected finite numbers, got nan"),
         ("cameras.i.image_size_px", [2448], "cameras.i.image_size_px: expected two integers"),
         ("cameras.j.jacobian_px_per_um", [[0.29, 0, 0], [0, 0, -0.29]], "cameras: the two cameras cannot recover 3-D"),
+        # the rows' cross product overflowed: a NaN viewing direction, and process ended with "SVD did not converge"
+        ("cameras.j.jacobian_px_per_um", [[0, 1e300, 0], [0, 0, -1e300]], "cameras.j.jacobian_px_per_um: expected entries whose products are finite"),
     ],
 )
 def test_bad_files_name_the_file_and_key(tmp_path, dotted, value, message):
