@@ -413,9 +413,16 @@ def _open_complete(path: Path) -> Run | None:
             for cid, channel in sorted(summary.channels.items()):
                 schema = summary.schemas.get(channel.schema_id)
                 topics[channel.topic] = _topic_info(schema, channel, stats.channel_message_counts.get(cid, 0))
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            attachments = {a.name: a.data for a in reader.iter_attachments()}
-            return Run(path, topics, metadata, attachments, None, stats.message_start_time, stats.message_end_time)
+            metadata, attachments, damaged = {}, {}, []
+            # a damaged metadata record or attachment (the first bytes after the header) costs itself, not the messages
+            for kind, records, into in (("metadata", reader.iter_metadata, metadata), ("attachment", reader.iter_attachments, attachments)):
+                try:
+                    into.update((r.name, dict(r.metadata) if kind == "metadata" else r.data) for r in records())
+                except (McapError, struct.error, ValueError, EOFError) as exc:
+                    damaged.append(f"{path}: {kind} record damaged: it and those after it were skipped: {exc}")
+            run = Run(path, topics, metadata, attachments, None, stats.message_start_time, stats.message_end_time)
+            run.problems.extend(damaged)
+            return run
     except (McapError, struct.error, ValueError, EOFError):
         return None
 

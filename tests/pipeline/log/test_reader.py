@@ -243,3 +243,27 @@ def test_a_log_cut_within_its_first_bytes_is_named(tmp_path, cut):
     path.write_bytes(data[:8] * (cut // 8))
     with pytest.raises(TruncatedLogError, match=rf"cut.mcap: no valid footer and no complete message: stopped at byte \d+ of {cut}"):
         open_run(path)
+
+
+def test_a_damaged_attachment_of_a_complete_file_costs_no_message(tmp_path):
+    # a complete log whose first bytes after the header (the calibration attachment) were zeroed: the summary read gave
+    # up and the record-by-record pass stopped at the zeros, so every intact message was lost (exit 2)
+    path = tmp_path / "run.mcap"
+    truth = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.add_attachment(0, 0, "calibration.json", "application/json", b"{}" * 100)
+        poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
+        channel = w.register_channel("/truth", "json", poses)
+        for k in range(3):
+            w.add_message(channel, 10 + k, json.dumps(truth.to_json() | {"t_ns": 10 + k, "frame": k}).encode(), 10 + k)
+        w.finish()
+    with open(path, "rb") as f:
+        index = make_reader(f).get_summary().attachment_indexes[0]
+    data = bytearray(path.read_bytes())
+    data[index.offset : index.offset + index.length] = bytes(index.length)
+    path.write_bytes(bytes(data))
+    run = open_run(path)
+    assert [m.message.frame for m in run.messages(["/truth"])] == [0, 1, 2] and run.attachments == {}
+    assert any("attachment record damaged" in p for p in run.problems)
