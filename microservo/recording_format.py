@@ -5,13 +5,17 @@ import math
 
 import cv2
 
-__all__ = ["FRAMES_COLUMNS", "STAGE_COLUMNS", "STAGE_TILT_COLUMNS", "TRUTH_COLUMNS", "PNG_WRITE_PARAMS", "tilts_of_axis"]
+__all__ = ["FRAMES_COLUMNS", "STAGE_COLUMNS", "STAGE_TILT_COLUMNS", "TRUTH_COLUMNS", "MAX_STAGE_POSITION_UM", "PNG_WRITE_PARAMS",
+           "tilts_of_axis"]
 
 FRAMES_COLUMNS = ("t_ns", "cam_i", "cam_j")
 STAGE_COLUMNS = ("stage_x_um", "stage_y_um", "stage_z_um")
 #: The stage's tilts (theta_x, theta_y) of b's axis (rad, :mod:`pipeline.motion_stage`), optional beside STAGE_COLUMNS
 STAGE_TILT_COLUMNS = ("stage_tilt_x_rad", "stage_tilt_y_rad")
 TRUTH_COLUMNS = ("t_ns", "object", "x_um", "y_um", "z_um", "axis_x", "axis_y", "axis_z", "diameter_um")
+#: The largest stage position a row may hold (µm: 1 km, beyond any stage), in frames.csv's stage columns and a
+#: --stage-csv: a rate or a fit from a row beyond it overflows or is spoilt
+MAX_STAGE_POSITION_UM = 1e9
 
 
 def tilts_of_axis(axis) -> tuple[float, float]:

@@ -50,7 +50,7 @@ import numpy as np
 
 from calibration import Calibration, load_calibration
 from microservo.errors import CalibrationError, RecordingError
-from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
+from microservo.recording_format import FRAMES_COLUMNS, MAX_STAGE_POSITION_UM, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_ahead, decode_image_bytes
 from pipeline.sources._protocol import STATUSES, CameraDescription, ClosingSource, Frame, SourceDescription
 
@@ -317,7 +317,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
 
 #: The largest stage position (µm: 1 km, beyond any stage) and tilt (rad) a row may hold: a rate from two frames'
 #: values stays a finite number
-_STAGE_LIMITS = (1e9, math.pi)
+_STAGE_LIMITS = (MAX_STAGE_POSITION_UM, math.pi)
 
 
 def _stage_of(cells: list[str], has_tilt: bool) -> tuple[np.ndarray | None, np.ndarray | None, str]:

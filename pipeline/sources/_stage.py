@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from microservo.errors import SourceError
+from microservo.recording_format import MAX_STAGE_POSITION_UM
 
 __all__ = ["StageTable", "read_stage_csv"]
 
@@ -87,6 +88,9 @@ def read_stage_csv(path) -> StageTable:
             continue
         if not np.all(np.isfinite(p)):
             skipped.append(f"row {n}: a stage position that is not finite")
+            continue
+        if np.abs(p).max() > MAX_STAGE_POSITION_UM:
+            skipped.append(f"row {n}: a stage position beyond {MAX_STAGE_POSITION_UM:g} um: {', '.join(row[c] for c in cols[1:])}")
             continue
         keys.append(k)
         positions.append(p)

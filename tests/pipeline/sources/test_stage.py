@@ -25,3 +25,14 @@ def test_a_row_whose_frame_or_time_is_beyond_int64_is_skipped_and_listed(tmp_pat
     table = read_stage_csv(tmp_path / "stage.csv")
     assert table.keys.tolist() == [0, 100] and np.array_equal(table.positions_um, [[1, 2, 3], [0, 0, 1]])
     assert table.skipped == (f"row 3: t_ns {10**30} is not from 0 to 2^63 - 1", "row 4: t_ns -5 is not from 0 to 2^63 - 1")
+
+
+def test_a_stage_position_beyond_1_km_is_skipped_and_listed(tmp_path):
+    # a finite 1e308 (as frames.csv's stage columns refuse since they stop at 1 km) was kept: calibrate's moves then
+    # spanned one direction only ("positions of rank < 3") and the fit was refused although every other row was good
+    with open(tmp_path / "stage.csv", "w", newline="") as f:
+        rows = [[0, 1, 2, 3], [1, "1e308", 0, 900], [2, 0, -2e9, 0], [3, 4, 5, 6]]
+        csv.writer(f).writerows([["frame", "stage_x_um", "stage_y_um", "stage_z_um"], *rows])
+    table = read_stage_csv(tmp_path / "stage.csv")
+    assert table.keys.tolist() == [0, 3] and np.array_equal(table.positions_um, [[1, 2, 3], [4, 5, 6]])
+    assert table.skipped == ("row 3: a stage position beyond 1e+09 um: 1e308, 0, 900", "row 4: a stage position beyond 1e+09 um: 0, -2000000000.0, 0")
