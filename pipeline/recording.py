@@ -17,7 +17,7 @@ Everything else is judged frame by frame: each :class:`FrameEntry` carries a
 status word, ``ok`` or the first problem found:
 
 ================================  =============================================
-``bad_row``                        the row has too few fields or t_ns is not an integer
+``bad_row``                        the row has too few fields or t_ns is not an integer from 0 to 2^63 - 1
 ``missing_image``                  a listed image file does not exist
 ``non_increasing_time``            t_ns is not after the last good frame's
 ``unreadable_image``               OpenCV cannot decode an image, or it is not 8/16-bit
@@ -50,7 +50,7 @@ import numpy as np
 
 from calibration import Calibration, load_calibration
 from microservo.errors import CalibrationError, RecordingError
-from microservo.recording_format import FRAMES_COLUMNS, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
+from microservo.recording_format import FRAMES_COLUMNS, MAX_STAGE_POSITION_UM, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_ahead, decode_image_bytes
 from pipeline.sources._protocol import STATUSES, CameraDescription, ClosingSource, Frame, SourceDescription
 
@@ -153,18 +153,58 @@ class Recording:
         return tuple(f for f in self.frames if f.status == "ok")
 
     def diameter_um(self, name: str) -> float | None:
-        """Diameter of object ``name`` from ``meta.json``, or None."""
-        try:
-            return float(self.meta["objects"][name]["diameter_um"])
-        except (TypeError, KeyError, ValueError):
-            return None
+        """Diameter of object ``name`` from ``meta.json``, or None (also for one that is no diameter: see :func:`_meta_diameter`)."""
+        return _meta_diameter(self.meta, name)[0]
 
 
-def _parse_int(text: str) -> int | None:
+def _meta_diameter(meta: dict | None, name: str) -> tuple[float | None, str]:
+    """``meta.json``'s diameter of object ``name`` (µm) and "", or None and what is wrong with a value that is there.
+
+    A diameter is a finite number > 0 (or its text); NaN, inf, 0, a negative number or ``true`` is none.
+    """
     try:
-        return int(text.strip())
+        value = meta["objects"][name]["diameter_um"]  # type: ignore[index]
+    except (TypeError, KeyError, IndexError):
+        return None, ""
+    try:
+        d = float(value) if not isinstance(value, bool) else math.nan
+    except (TypeError, ValueError):
+        d = math.nan
+    if 0 < d < math.inf:
+        return d, ""
+    return None, f"objects.{name}.diameter_um: expected a diameter > 0 um, got {value!r}; measured from the images instead"
+
+
+def _csv_rows(f) -> list[list[str] | str]:
+    """Every row of a CSV file; for a row the csv module cannot read (a field beyond its limit: a stray quote's), why.
+
+    The csv reader goes on with the next line after such a row, so the rows after it are kept.
+    """
+    reader = csv.reader(f)
+    rows: list[list[str] | str] = []
+    while True:
+        line = reader.line_num
+        try:
+            rows.append(next(reader))
+        except StopIteration:
+            return rows
+        except csv.Error as exc:
+            if reader.line_num == line:  # nothing read: the reader cannot go on
+                return rows
+            rows.append(str(exc))
+
+
+#: The largest ``t_ns``: times are int64 ns (numpy's, the run log's)
+_MAX_T_NS = 2**63 - 1
+
+
+def _parse_t_ns(text: str) -> int | None:
+    """A ``t_ns`` cell as an integer from 0 to :data:`_MAX_T_NS`, or None."""
+    try:
+        t_ns = int(text.strip())
     except ValueError:
         return None
+    return t_ns if 0 <= t_ns <= _MAX_T_NS else None
 
 
 def open_recording(path, *, calibration: Calibration | None = None) -> Recording:
@@ -204,12 +244,14 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
     if not frames_path.is_file():
         raise RecordingError(f"{root}: missing frames.csv")
     try:
-        with open(frames_path, newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        with open(frames_path, newline="", encoding="utf-8-sig") as f:  # -sig: a spreadsheet's byte order mark is no part of the header
+            rows = _csv_rows(f)
+    except (OSError, UnicodeDecodeError) as exc:
         raise RecordingError(f"{frames_path}: cannot be read: {exc}") from None
     if not rows:
         raise RecordingError(f"{frames_path}: empty (expected the header t_ns,cam_i,cam_j)")
+    if isinstance(rows[0], str):
+        raise RecordingError(f"{frames_path}: the header cannot be read: {rows[0]}")
     header = [h.strip() for h in rows[0]]
     missing = [c for c in FRAMES_COLUMNS if c not in header]
     if missing:
@@ -218,7 +260,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
     has_stage = all(c in col for c in STAGE_COLUMNS)
     has_tilt = has_stage and all(c in col for c in STAGE_TILT_COLUMNS)
     stage_columns = STAGE_COLUMNS + STAGE_TILT_COLUMNS if has_tilt else STAGE_COLUMNS if has_stage else ()
-    data = [r for r in rows[1:] if any(cell.strip() for cell in r)]
+    data = [r for r in rows[1:] if isinstance(r, str) or any(cell.strip() for cell in r)]
     if not data:
         raise RecordingError(f"{frames_path}: no frames (only a header)")
 
@@ -226,14 +268,18 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
     last_t = None
     need = max(col[c] for c in FRAMES_COLUMNS + stage_columns) + 1
     for k, row in enumerate(data):
+        if isinstance(row, str):
+            entries.append(FrameEntry(k, None, None, None, None, "bad_row", f"row {k + 2}: cannot be read: {row}"))
+            continue
         if len(row) < need:
             entries.append(FrameEntry(k, None, None, None, None, "bad_row", f"row {k + 2}: {len(row)} fields, expected {need}"))
             continue
-        t_ns = _parse_int(row[col["t_ns"]])
+        t_ns = _parse_t_ns(row[col["t_ns"]])
         cam_i, cam_j = (root / row[col[c]].strip() for c in ("cam_i", "cam_j"))
         stage, tilt, stage_problem = _stage_of([row[col[c]] for c in stage_columns], has_tilt) if has_stage else (None, None, "")
         if t_ns is None:
-            entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer", tilt))
+            detail = f"row {k + 2}: t_ns {row[col['t_ns']]!r} is not an integer from 0 to 2^63 - 1"
+            entries.append(FrameEntry(k, None, cam_i, cam_j, stage, "bad_row", detail, tilt))
             continue
         if last_t is not None and t_ns <= last_t:
             entries.append(FrameEntry(k, t_ns, cam_i, cam_j, stage, "non_increasing_time", f"t_ns {t_ns} is not after {last_t}", tilt))
@@ -259,6 +305,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
         except (OSError, ValueError, RecursionError) as exc:
             warnings.append(f"{meta_path}: ignored: {exc}")
             meta = None
+    warnings += [f"{meta_path}: {problem}" for name in ("a", "b") if (problem := _meta_diameter(meta, name)[1])]
     truth = ()
     truth_path = root / "truth.csv"
     if truth_path.is_file():
@@ -270,7 +317,7 @@ def open_recording(path, *, calibration: Calibration | None = None) -> Recording
 
 #: The largest stage position (µm: 1 km, beyond any stage) and tilt (rad) a row may hold: a rate from two frames'
 #: values stays a finite number
-_STAGE_LIMITS = (1e9, math.pi)
+_STAGE_LIMITS = (MAX_STAGE_POSITION_UM, math.pi)
 
 
 def _stage_of(cells: list[str], has_tilt: bool) -> tuple[np.ndarray | None, np.ndarray | None, str]:
@@ -291,22 +338,25 @@ def _read_truth(path: Path) -> tuple[tuple[TruthPose, ...], str]:
     out = []
     bad = 0
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:
             reader = csv.DictReader(f)
             if reader.fieldnames is None or any(k not in reader.fieldnames for k in TRUTH_COLUMNS):
                 return (), f"{path}: ignored: expected the columns {','.join(TRUTH_COLUMNS)}, got {','.join(reader.fieldnames or [])}"
             for row in reader:
                 try:
-                    out.append(
-                        TruthPose(
-                            int(row["t_ns"]),
-                            row["object"],
-                            np.array([float(row[k]) for k in ("x_um", "y_um", "z_um")]),
-                            np.array([float(row[k]) for k in ("axis_x", "axis_y", "axis_z")]),
-                            float(row["diameter_um"]),
-                        )
+                    pose = TruthPose(
+                        int(row["t_ns"]),
+                        row["object"],
+                        np.array([float(row[k]) for k in ("x_um", "y_um", "z_um")]),
+                        np.array([float(row[k]) for k in ("axis_x", "axis_y", "axis_z")]),
+                        float(row["diameter_um"]),
                     )
                 except (TypeError, ValueError):
+                    bad += 1
+                    continue
+                if np.isfinite([*pose.end_center_um, *pose.axis, pose.diameter_um]).all():  # "nan", "inf": numbers to float(), no pose
+                    out.append(pose)
+                else:
                     bad += 1
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         return (), f"{path}: ignored: {exc}"

@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 
 from microservo.errors import SourceError
+from microservo.recording_format import MAX_STAGE_POSITION_UM
 
 __all__ = ["StageTable", "read_stage_csv"]
 
 _STAGE_COLUMNS = ("stage_x_um", "stage_y_um", "stage_z_um")
+_MAX_KEY = 2**63 - 1  # frame indices and times are int64 (numpy's, the run log's)
 
 
 @dataclass(frozen=True, eq=False)
@@ -61,7 +63,7 @@ def read_stage_csv(path) -> StageTable:
     """
     path = Path(path)
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: a spreadsheet's byte order mark is no part of the header
             rows = list(csv.reader(f))
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise SourceError(f"{path}: cannot be read: {exc}") from None
@@ -81,8 +83,14 @@ def read_stage_csv(path) -> StageTable:
         except (IndexError, ValueError):
             skipped.append(f"row {n}: {','.join(row)!r} is not {key} and three numbers")
             continue
+        if not 0 <= k <= _MAX_KEY:
+            skipped.append(f"row {n}: {key} {k} is not from 0 to 2^63 - 1")
+            continue
         if not np.all(np.isfinite(p)):
             skipped.append(f"row {n}: a stage position that is not finite")
+            continue
+        if np.abs(p).max() > MAX_STAGE_POSITION_UM:
+            skipped.append(f"row {n}: a stage position beyond {MAX_STAGE_POSITION_UM:g} um: {', '.join(row[c] for c in cols[1:])}")
             continue
         keys.append(k)
         positions.append(p)

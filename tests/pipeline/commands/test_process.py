@@ -292,3 +292,85 @@ def test_a_recording_whose_stage_columns_are_mangled_keeps_every_good_frame(run_
     assert code == 0
     assert "frame 2: bad_row: row 4: stage columns are out of range" in out and "frame 3: bad_row: row 5: 7 fields, expected 8" in out
     assert len(rows_of(tmp_path / "poses.csv")) == 2 * (len(rows) - 4)  # every other frame, both parts
+
+
+def test_a_time_before_0_or_beyond_int64_ns_is_a_bad_row_and_every_other_frame_is_kept(run_cli, tmp_path):
+    # a first row at -50 ms ended the run at its first step (the log holds no time before 0: exit 2, no frame kept);
+    # a row at 10^30 ns an OverflowError traceback (the frame interval's int64 array)
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = list(csv.reader(open(rec / "frames.csv", newline="")))
+    rows[1][0], rows[-1][0] = "-50000000", str(10**30)
+    with open(rec / "frames.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    code, out, _ = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0
+    assert "frame 0: bad_row: row 2: t_ns '-50000000' is not an integer from 0 to 2^63 - 1" in out and "frame 11: bad_row: row 13:" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        times = [m.log_time for _, _, m in make_reader(f).iter_messages(topics=["/cam_i/image"])]
+    assert len(times) == len(rows) - 3  # the header and the two bad rows
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf"), -985.0, True])
+def test_a_meta_json_diameter_that_is_no_diameter_is_a_warning_and_measured(run_cli, tmp_path, value):
+    # NaN and inf (json.dump writes them) ended process with an error about the run configuration, naming no file;
+    # -985 and true were taken as diameters: a not found in every frame
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    meta = json.loads((rec / "meta.json").read_text())
+    meta["objects"]["a"]["diameter_um"] = value
+    (rec / "meta.json").write_text(json.dumps(meta))
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert f"warning: {rec / 'meta.json'}: objects.a.diameter_um: expected a diameter > 0 um, got {value!r}" in out
+    assert "diameter a: 984.9" in out and "(measured: median of 10 frames)" in out and "/pose/raw a: ok 12" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/cam_i/image"])) == 12
+
+
+def test_a_truth_csv_row_of_nan_or_inf_is_skipped_with_a_warning(run_cli, tmp_path):
+    # truth.csv is optional: a row of "nan" (a number to float()) ended process with an error naming no file
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = list(csv.reader(open(rec / "truth.csv", newline="")))
+    rows[1][2], rows[4][8] = "nan", "inf"
+    with open(rec / "truth.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert f"warning: {rec / 'truth.csv'}: 2 unreadable row(s) skipped" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        truth = [m for _, _, m in make_reader(f).iter_messages(topics=["/truth"])]
+    assert len(truth) == 10  # both parts' rows at t = 0 and at the second frame are incomplete: no /truth there
+
+
+def test_a_frames_csv_and_truth_csv_with_a_byte_order_mark_are_read(run_cli, tmp_path):
+    # a spreadsheet's "CSV UTF-8" (and pandas' encoding="utf-8-sig") starts with a BOM: the header's first column read
+    # as "\ufefft_ns", and the recording was refused with "header lacks column(s) t_ns ... got t_ns,cam_i,cam_j"
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    for name in ("frames.csv", "truth.csv"):
+        rows = list(csv.reader(open(rec / name, newline="")))
+        with open(rec / name, "w", newline="", encoding="utf-8-sig") as f:
+            csv.writer(f).writerows(rows)
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert "warning" not in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        topics = [c.topic for _, c, _ in make_reader(f).iter_messages(topics=["/cam_i/image", "/truth"])]
+    assert topics.count("/cam_i/image") == 12 and topics.count("/truth") == 12
+
+
+def test_a_frames_csv_row_beyond_the_csv_field_limit_is_a_bad_row_and_the_rows_after_it_are_kept(run_cli, tmp_path):
+    # a cell of 200 000 characters (junk written into the file) stopped the csv reader: the whole recording was refused
+    rec = tmp_path / "rec"
+    shutil.copytree(SAMPLE, rec)
+    rows = list(csv.reader(open(rec / "frames.csv", newline="")))
+    rows.insert(4, ["175000000", "x" * 200_000, "cam_j/000003.png"])
+    with open(rec / "frames.csv", "w", newline="") as f:
+        csv.writer(f).writerows(rows)
+    code, out, err = run_cli("process", rec, "--out", tmp_path / "run.mcap", "--quiet")
+    assert code == 0, err
+    assert "frame 3: bad_row: row 5: cannot be read: field larger than field limit" in out
+    with open(tmp_path / "run.mcap", "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages(topics=["/cam_i/image"])) == 12
