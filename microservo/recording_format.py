@@ -5,8 +5,8 @@ import math
 
 import cv2
 
-__all__ = ["FRAMES_COLUMNS", "STAGE_COLUMNS", "STAGE_TILT_COLUMNS", "TRUTH_COLUMNS", "MAX_STAGE_POSITION_UM", "PNG_WRITE_PARAMS",
-           "tilts_of_axis"]
+__all__ = ["FRAMES_COLUMNS", "STAGE_COLUMNS", "STAGE_TILT_COLUMNS", "TRUTH_COLUMNS", "MAX_STAGE_POSITION_UM", "MAX_T_NS",
+           "PNG_WRITE_PARAMS", "tilts_of_axis"]
 
 FRAMES_COLUMNS = ("t_ns", "cam_i", "cam_j")
 STAGE_COLUMNS = ("stage_x_um", "stage_y_um", "stage_z_um")
@@ -16,6 +16,9 @@ TRUTH_COLUMNS = ("t_ns", "object", "x_um", "y_um", "z_um", "axis_x", "axis_y", "
 #: The largest stage position a row may hold (µm: 1 km, beyond any stage), in frames.csv's stage columns and a
 #: --stage-csv: a rate or a fit from a row beyond it overflows or is spoilt
 MAX_STAGE_POSITION_UM = 1e9
+#: The latest frame time (ns; 2262-04-11 as Unix time): times are int64 ns (numpy's, the run log's); a frame's t_ns,
+#: a bag's stamp, a TIFF tag's time or a --stage-csv key beyond it (or before 0) is no time
+MAX_T_NS = 2**63 - 1
 
 
 def tilts_of_axis(axis) -> tuple[float, float]:

@@ -50,7 +50,7 @@ import numpy as np
 
 from calibration import Calibration, load_calibration
 from microservo.errors import CalibrationError, RecordingError
-from microservo.recording_format import FRAMES_COLUMNS, MAX_STAGE_POSITION_UM, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
+from microservo.recording_format import FRAMES_COLUMNS, MAX_STAGE_POSITION_UM, MAX_T_NS, STAGE_COLUMNS, STAGE_TILT_COLUMNS, TRUTH_COLUMNS
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_ahead, decode_image_bytes
 from pipeline.sources._protocol import STATUSES, CameraDescription, ClosingSource, Frame, SourceDescription
 
@@ -194,17 +194,13 @@ def _csv_rows(f) -> list[list[str] | str]:
             rows.append(str(exc))
 
 
-#: The largest ``t_ns``: times are int64 ns (numpy's, the run log's)
-_MAX_T_NS = 2**63 - 1
-
-
 def _parse_t_ns(text: str) -> int | None:
-    """A ``t_ns`` cell as an integer from 0 to :data:`_MAX_T_NS`, or None."""
+    """A ``t_ns`` cell as an integer from 0 to :data:`~microservo.recording_format.MAX_T_NS`, or None."""
     try:
         t_ns = int(text.strip())
     except ValueError:
         return None
-    return t_ns if 0 <= t_ns <= _MAX_T_NS else None
+    return t_ns if 0 <= t_ns <= MAX_T_NS else None
 
 
 def open_recording(path, *, calibration: Calibration | None = None) -> Recording:

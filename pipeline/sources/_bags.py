@@ -26,6 +26,7 @@ import numpy as np
 import zstandard
 
 from microservo.errors import SourceError
+from microservo.recording_format import MAX_T_NS
 from pipeline.sources._images import ImageProblem, SizeCheck, decode_image_bytes, raw_to_grey
 from pipeline.sources._pairing import Slot, pair_by_stamp
 from pipeline.sources._protocol import CAMERAS, CameraDescription, ClosingSource, Frame, SourceDescription
@@ -37,7 +38,6 @@ IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "foxg
 #: What decoding a damaged or unexpected message raises (the message's frame gets it as its detail).
 _DECODE_ERRORS = (ImageProblem, ValueError, TypeError, AttributeError, KeyError, struct.error)
 _ROS_NAMES = {"sensor_msgs/Image": "sensor_msgs/msg/Image", "sensor_msgs/CompressedImage": "sensor_msgs/msg/CompressedImage"}
-_MAX_NS = 2**63 - 1  # frame times are int64 ns (numpy's, the run log's): a stamp before 1970 or after 2262 is none
 
 
 def _topic_listing(topics: dict[str, tuple[str, int | None, str]]) -> str:
@@ -135,7 +135,7 @@ class _PairedTopics(ClosingSource):
             cam = cam_of[topic]
             try:
                 t_ns = self._stamp(cam, payload)
-                stamps[cam].append(t_ns if 0 <= t_ns <= _MAX_NS else None)
+                stamps[cam].append(t_ns if 0 <= t_ns <= MAX_T_NS else None)
             except _DECODE_ERRORS:
                 stamps[cam].append(None)  # reported as the frame's status
             if self.bits[cam] is None and stamps[cam][-1] is not None:

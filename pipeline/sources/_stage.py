@@ -9,12 +9,11 @@ from pathlib import Path
 import numpy as np
 
 from microservo.errors import SourceError
-from microservo.recording_format import MAX_STAGE_POSITION_UM
+from microservo.recording_format import MAX_STAGE_POSITION_UM, MAX_T_NS
 
 __all__ = ["StageTable", "read_stage_csv"]
 
 _STAGE_COLUMNS = ("stage_x_um", "stage_y_um", "stage_z_um")
-_MAX_KEY = 2**63 - 1  # frame indices and times are int64 (numpy's, the run log's)
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,7 +82,7 @@ def read_stage_csv(path) -> StageTable:
         except (IndexError, ValueError):
             skipped.append(f"row {n}: {','.join(row)!r} is not {key} and three numbers")
             continue
-        if not 0 <= k <= _MAX_KEY:
+        if not 0 <= k <= MAX_T_NS:
             skipped.append(f"row {n}: {key} {k} is not from 0 to 2^63 - 1")
             continue
         if not np.all(np.isfinite(p)):

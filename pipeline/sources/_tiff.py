@@ -26,6 +26,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 
 from microservo.errors import SourceError
+from microservo.recording_format import MAX_T_NS
 from pipeline.sources._images import ImageProblem, bayer_to_grey, to_grey
 
 __all__ = ["TiffPages", "TIFF_SUFFIXES"]
@@ -35,7 +36,6 @@ _MICROMANAGER = 51123  # the MicroManagerMetadata tag: JSON per page
 _CFA_PHOTOMETRIC = 32803
 _CFA_PATTERN, _CFA_PATTERN_EXIF = 33422, 41730
 _TIME_UNITS_NS = {"s": 1e9, "ms": 1e6, "µs": 1e3, "us": 1e3, "ns": 1.0, "min": 60e9, "h": 3600e9}
-_MAX_NS = 2**63 - 1  # frame times are int64 ns (numpy's, the run log's)
 
 
 class TiffPages:
@@ -177,7 +177,7 @@ def _ns(value, scale: float) -> int | None:
         ns = float(value) * scale
     except (TypeError, ValueError):
         return None
-    return int(round(ns)) if math.isfinite(ns) and 0 <= ns <= _MAX_NS else None
+    return int(round(ns)) if math.isfinite(ns) and 0 <= ns <= MAX_T_NS else None
 
 
 def _bits(value) -> int | None:
