@@ -29,6 +29,7 @@ and described in :attr:`Run.problems`; every other message is kept.
 
 from __future__ import annotations
 
+import bisect
 import json
 import struct
 from collections import Counter
@@ -212,7 +213,8 @@ class Run:
         start_ns = None if start_ns is None else start_ns + base
         end_ns = None if end_ns is None else end_ns + base
         last, seen = None, set()  # log time of the last message yielded, (channel, sequence) yielded at it
-        known: tuple = ()  # the summary's schemas and channels: a damaged chunk may hold a channel's only other definition
+        known: tuple = ()  # the summary's schemas, channels and record offsets: a damaged chunk may hold a channel's only
+        # other definition, a damaged record's length may hide where the next one starts
         if self.salvage is None:
             with open(self.path, "rb") as f:
                 reader = SeekingReader(f, validate_crcs=True)
@@ -427,17 +429,22 @@ def _open_complete(path: Path) -> Run | None:
         return None
 
 
-def _summary_definitions(path: Path) -> tuple[dict, dict]:
-    """A complete file's schemas and channels by id, from its summary (empty for a file without a valid one)."""
+def _summary_definitions(path: Path) -> tuple[dict, dict, tuple[int, ...]]:
+    """A complete file's schemas and channels by id and the offsets of its indexed records (chunks, attachments,
+    metadata), in order, from its summary (empty for a file without a valid one)."""
     try:
         with open(path, "rb") as f:
             if f.seek(0, 2) < _MIN_COMPLETE:
-                return {}, {}
+                return {}, {}, ()
             f.seek(0)
             summary = SeekingReader(f).get_summary()
     except (McapError, struct.error, ValueError, EOFError):
-        return {}, {}
-    return (summary.schemas, summary.channels) if summary is not None else ({}, {})
+        return {}, {}, ()
+    if summary is None:
+        return {}, {}, ()
+    offsets = [c.chunk_start_offset for c in summary.chunk_indexes]
+    offsets += [a.offset for a in summary.attachment_indexes] + [m.offset for m in summary.metadata_indexes]
+    return summary.schemas, summary.channels, tuple(sorted(set(offsets)))
 
 
 def _topic_info(schema: Schema | None, channel: Channel, count: int) -> TopicInfo:
@@ -477,11 +484,17 @@ class _Scan:
     records met on the way (:attr:`attachment_records` the whole records),
     :attr:`header` the file's header and :attr:`schemas` / :attr:`channels`
     every definition read, by id (starting from ``schemas`` and ``channels``
-    when given: a complete file's summary).
+    when given: a complete file's summary).  With ``indexed``, the sorted
+    offsets of the records a complete file's summary indexes (chunks,
+    attachments, metadata), a record frame of opcode 0 (none of MCAP's) or one
+    that would overlap the start of the next of them is damaged bytes read as
+    a frame (zeros over an attachment, a flipped length): the pass goes on at
+    that indexed record, and the bytes skipped are named in :attr:`damaged`.
     """
 
-    def __init__(self, path: Path, schemas: dict | None = None, channels: dict | None = None):
+    def __init__(self, path: Path, schemas: dict | None = None, channels: dict | None = None, indexed: tuple[int, ...] = ()):
         self.path = path
+        self.indexed = indexed
         self.stopped_at = 0
         self.reason = ""
         self.chunks = 0
@@ -514,6 +527,14 @@ class _Scan:
                     return
                 opcode, length = struct.unpack("<BQ", head)
                 name = _opcode_name(opcode)
+                k = bisect.bisect_right(self.indexed, offset)
+                if k < len(self.indexed) and (opcode == 0 or offset + 9 + length > self.indexed[k]):
+                    # opcode 0 is none of MCAP's, and no record overlaps the start of one the summary indexes: damaged
+                    # bytes read as a record's frame
+                    self.damaged.append(f"{self.path}: bytes {offset} to {self.indexed[k]} are damaged (read as a {name} "
+                                        f"record of {length} bytes) and were skipped up to the record the summary indexes there")
+                    offset = f.seek(self.indexed[k])
+                    continue
                 if offset + 9 + length > size:
                     self.reason = f"{name} record of {length} bytes runs past the end of the file"
                     return

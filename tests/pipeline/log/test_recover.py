@@ -94,3 +94,24 @@ def test_the_command(run_cli, full_log, tmp_path):
     code, _, err = run_cli("recover", text, "--out", tmp_path / "x.mcap")
     assert code == 2 and "notes.mcap: not an MCAP file" in err and not (tmp_path / "x.mcap").exists()
     assert not list(tmp_path.glob("*.partial"))
+
+
+def test_a_complete_log_whose_first_records_are_zeroed_keeps_every_intact_record(full_log, tmp_path):
+    # zeros over the attachments after the header (a disk's lost block): read as records, they ended the pass at the
+    # first of them, and recover wrote 0 messages of a log whose every chunk was intact
+    path, _ = full_log
+    data = bytearray(path.read_bytes())
+    with open(path, "rb") as f:
+        summary = SeekingReader(f).get_summary()
+    first = min(a.offset for a in summary.attachment_indexes)
+    second = min(a.offset for a in summary.attachment_indexes if a.offset > first)
+    data[first:second] = bytes(second - first)
+    bad = tmp_path / "zeroed.mcap"
+    bad.write_bytes(bytes(data))
+    result = recover(bad, tmp_path / "fixed.mcap")
+    fixed, original = _indexed(tmp_path / "fixed.mcap"), _indexed(path)
+    assert result.messages == original[6] and fixed[0] == original[0]  # every message, bytes, times and sequence numbers
+    lost = {name for name in original[4] if name not in fixed[4]}
+    assert len(lost) == 1 and fixed[3] == original[3]  # the zeroed attachment alone is gone; the metadata are whole
+    (problem,) = result.damaged
+    assert f"bytes {first} to {second} are damaged" in problem
