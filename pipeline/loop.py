@@ -40,6 +40,7 @@ its dataclass as a table (:mod:`pipeline._params`; :func:`stage_params`).
 from __future__ import annotations
 
 import functools
+import gc
 import importlib
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -355,31 +356,47 @@ def run(
     -------
     int
         The number of steps processed.
+
+    Notes
+    -----
+    Once the first step is done, every object then alive (the modules, the
+    calibration, the kernels the first step loaded, the stages) is moved out
+    of the cyclic garbage collector's way (:func:`gc.freeze`) until the loop
+    ends (:func:`gc.unfreeze`, which also returns any the caller froze): a
+    full collection in the loop scans only what the loop made, instead of
+    pausing a rendered servo run for 15-65 ms two or three times in its first
+    200 steps (docs/speed.md).
     """
     count = 0
     clock = time.perf_counter
     steps = iter(source)
     wanted = previous_topics(s for s, _ in stages)
     previous: dict[str, Any] = {}
-    while True:
-        t0 = clock()
-        step = next(steps, None)
-        if step is None:
-            break
-        if step.previous is None:
-            step = Step(step.frame, step.t_ns, step.messages, previous)
-        if timings is not None:
-            timings["source"] = timings.get("source", 0.0) + clock() - t0
-        for s, fn in stages:
-            if not step.messages.keys().isdisjoint(s.reads):
-                t0 = clock()
-                step = step.with_outputs(s, fn(step))
-                if timings is not None:
-                    timings[s.name] = timings.get(s.name, 0.0) + clock() - t0
-        previous = {t: step.messages[t] for t in wanted if t in step.messages}
-        t0 = clock()
-        sink(step)
-        if timings is not None:
-            timings["sink"] = timings.get("sink", 0.0) + clock() - t0
-        count += 1
+    try:
+        while True:
+            t0 = clock()
+            step = next(steps, None)
+            if step is None:
+                break
+            if step.previous is None:
+                step = Step(step.frame, step.t_ns, step.messages, previous)
+            if timings is not None:
+                timings["source"] = timings.get("source", 0.0) + clock() - t0
+            for s, fn in stages:
+                if not step.messages.keys().isdisjoint(s.reads):
+                    t0 = clock()
+                    step = step.with_outputs(s, fn(step))
+                    if timings is not None:
+                        timings[s.name] = timings.get(s.name, 0.0) + clock() - t0
+            previous = {t: step.messages[t] for t in wanted if t in step.messages}
+            t0 = clock()
+            sink(step)
+            if timings is not None:
+                timings["sink"] = timings.get("sink", 0.0) + clock() - t0
+            count += 1
+            if count == 1:
+                gc.freeze()
+    finally:
+        if count:
+            gc.unfreeze()
     return count

@@ -141,3 +141,21 @@ def test_a_messages_cylinder_is_the_checked_constructors_to_the_bit():
         pose_cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1000.0)
     with pytest.raises(ValueError, match="diameter_um: expected a number > 0"):
         pose_cylinder((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.0)
+
+
+def test_the_loop_moves_what_its_first_step_left_out_of_the_collectors_way_until_it_ends():
+    import gc
+
+    frozen = []
+
+    def sink(step):
+        frozen.append(gc.get_freeze_count())
+        if step.frame == 3:
+            raise KeyboardInterrupt  # as Ctrl-C would
+
+    assert gc.get_freeze_count() == 0
+    with pytest.raises(KeyboardInterrupt):
+        run((Step(k, k * 20_000_000) for k in range(10)), [], sink)
+    # nothing frozen while the first step ran, every object then alive frozen for the others, none once the loop ended
+    assert frozen[0] == 0 and min(frozen[1:]) > 1000 and len(frozen) == 4
+    assert gc.get_freeze_count() == 0
