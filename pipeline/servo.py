@@ -187,9 +187,9 @@ class ServoSummary:
     dt_s : float
         Sample time (s).
     wall_s : float
-        Wall time of the whole run (s), from the log's creation to its last step.
+        Wall time of the whole run (s), from before the log is created to after it is closed.
     first_step_s : float
-        Wall time until the first step was logged (s): the first detection over
+        Wall time from the same start until the first step was logged (s): the first detection over
         both full frames and the compiled kernels' loading happen in it.
     """
 
