@@ -531,8 +531,9 @@ class _Scan:
                 if k < len(self.indexed) and (opcode == 0 or offset + 9 + length > self.indexed[k]):
                     # opcode 0 is none of MCAP's, and no record overlaps the start of one the summary indexes: damaged
                     # bytes read as a record's frame
-                    self.damaged.append(f"{self.path}: bytes {offset} to {self.indexed[k]} are damaged (read as a {name} "
-                                        f"record of {length} bytes) and were skipped up to the record the summary indexes there")
+                    self.damaged.append(f"{self.path}: bytes {offset} to {self.indexed[k]} are damaged (their first read as: "
+                                        f"{name} record, {length} bytes) and were skipped up to the record the summary "
+                                        f"indexes there")
                     offset = f.seek(self.indexed[k])
                     continue
                 if offset + 9 + length > size:
