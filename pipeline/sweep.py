@@ -171,8 +171,8 @@ def sample_table(table: dict, varies: Sequence[Vary], seed: int, sample: int) ->
     return out, drawn
 
 
-#: ServoSummary fields left out of ``runs.csv`` (the wall time differs from run to run).
-_NOT_IN_RUNS = ("wall_s",)
+#: ServoSummary fields left out of ``runs.csv`` (the wall times differ from run to run).
+_NOT_IN_RUNS = ("wall_s", "first_step_s")
 
 
 def run_columns(varies: Sequence[Vary]) -> list[str]:

@@ -66,6 +66,8 @@ from pipeline.messages import MESSAGE_TYPES, Record
 __all__ = ["Run", "Salvage", "TopicInfo", "LoggedMessage", "open_run"]
 
 _MAGIC = b"\x89MCAP0\r\n"
+#: What the ``mcap`` package's readers raise on damaged bytes (a MemoryError: it reads a damaged length's worth at once)
+_DAMAGE = (McapError, struct.error, ValueError, EOFError, MemoryError)
 #: The smallest file with a footer: both magics around it (mcap's get_summary seeks this far back from the end)
 _MIN_COMPLETE = 2 * len(_MAGIC) + FOOTER_SIZE
 _PROTOBUF_SCHEMAS = {"foxglove.RawImage", "foxglove.CompressedImage", "foxglove.ImageAnnotations", "foxglove.SceneUpdate",
@@ -225,8 +227,8 @@ class Run:
                         seen.add((message.channel_id, message.sequence))
                         yield schema, channel, message
                     return
-                except (McapError, zstandard.ZstdError, struct.error, EOFError, ValueError) as exc:
-                    self.problems.append(f"{self.path}: damaged chunk ({exc}); reading on past it record by record")
+                except (*_DAMAGE, zstandard.ZstdError) as exc:
+                    self.problems.append(f"{self.path}: damaged chunk ({exc or type(exc).__name__}); reading on past it record by record")
                     known = _summary_definitions(self.path)
         scan = _Scan(self.path, *known)
         for schema, channel, message in scan.messages():
@@ -420,12 +422,12 @@ def _open_complete(path: Path) -> Run | None:
             for kind, records, into in (("metadata", reader.iter_metadata, metadata), ("attachment", reader.iter_attachments, attachments)):
                 try:
                     into.update((r.name, dict(r.metadata) if kind == "metadata" else r.data) for r in records())
-                except (McapError, struct.error, ValueError, EOFError) as exc:
+                except _DAMAGE as exc:
                     damaged.append(f"{path}: {kind} record damaged: it and those after it were skipped: {exc}")
             run = Run(path, topics, metadata, attachments, None, stats.message_start_time, stats.message_end_time)
             run.problems.extend(damaged)
             return run
-    except (McapError, struct.error, ValueError, EOFError):
+    except _DAMAGE:
         return None
 
 
@@ -438,7 +440,7 @@ def _summary_definitions(path: Path) -> tuple[dict, dict, tuple[int, ...]]:
                 return {}, {}, ()
             f.seek(0)
             summary = SeekingReader(f).get_summary()
-    except (McapError, struct.error, ValueError, EOFError):
+    except _DAMAGE:
         return {}, {}, ()
     if summary is None:
         return {}, {}, ()

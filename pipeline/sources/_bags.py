@@ -287,7 +287,8 @@ class McapSource(_PairedTopics):
 
         path = Path(path)
         self._file = open(path, "rb")
-        self._errors = (McapError, struct.error, ValueError, EOFError, zstandard.ZstdError)
+        # (a MemoryError: mcap's reader reads a damaged length's worth at once)
+        self._errors = (McapError, struct.error, ValueError, EOFError, MemoryError, zstandard.ZstdError)
         self._factories = [Ros2Decoders(), ProtobufDecoders()]
         self._decoders: dict = {}
         try:

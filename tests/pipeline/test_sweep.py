@@ -106,7 +106,7 @@ def test_a_sweep_on_ray_equals_the_same_runs_in_a_plain_loop(ray_cluster, run_cl
     assert (tmp_path / "sweep" / "runs.csv").read_bytes() == (tmp_path / "loop.csv").read_bytes()
     got = rows_of(tmp_path / "sweep" / "runs.csv")
     assert [(r["sample"], r["mode"]) for r in got] == [(str(k), m) for k in range(10) for m in ("detach", "naive")]
-    assert not any(r["error"] for r in got) and "wall_s" not in got[0]
+    assert not any(r["error"] for r in got) and "wall_s" not in got[0] and "first_step_s" not in got[0]
     for name in ("index.html", "success.png", "convergence.png", "penetration.png", "starts.png"):
         assert (tmp_path / "sweep" / name).stat().st_size > 0
     assert "microservo sweep: short.toml, 20 runs, geometry-only" in (tmp_path / "sweep" / "index.html").read_text()

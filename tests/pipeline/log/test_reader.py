@@ -267,3 +267,28 @@ def test_a_damaged_attachment_of_a_complete_file_costs_no_message(tmp_path):
     run = open_run(path)
     assert [m.message.frame for m in run.messages(["/truth"])] == [0, 1, 2] and run.attachments == {}
     assert any("attachment record damaged" in p for p in run.problems)
+
+
+def test_a_chunk_whose_data_length_is_damaged_costs_that_chunk_alone(tmp_path):
+    # a bit flip in a chunk's records length (2^58 bytes): mcap's indexed reader read that many bytes at once and the
+    # MemoryError ended export with a traceback
+    path = tmp_path / "run.mcap"
+    truth = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=64)  # a chunk per message
+        w.start()
+        poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
+        channel = w.register_channel("/truth", "json", poses)
+        for k in range(5):
+            w.add_message(channel, 10 + k, json.dumps(truth.to_json() | {"t_ns": 10 + k, "frame": k}).encode(), 10 + k)
+        w.finish()
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    data = bytearray(path.read_bytes())
+    third = chunks[2]
+    field = third.chunk_start_offset + 1 + 8 + 8 + 8 + 8 + 4 + 4 + len(third.compression)  # the records' length (MCAP spec, Chunk)
+    data[field : field + 8] = (2**58).to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    run = open_run(path)
+    frames = [m.message.frame for m in run.messages(["/truth"])]
+    assert frames == [0, 1, 3, 4] and any("damaged chunk" in p for p in run.problems)
