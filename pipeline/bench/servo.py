@@ -19,7 +19,8 @@ _DEFAULT = [str(SCENARIOS_DIR / "paper-sim.toml"), str(SCENARIOS_DIR / "paper-ex
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", nargs="+", default=_DEFAULT, help="servo scenarios (default: both paper scenarios)")
     parser.add_argument("--geometry-steps", type=int, default=3000, help="steps of the geometry-only loop (default 3000)")
-    parser.add_argument("--rendered-steps", type=int, default=150, help="steps of the rendered loop (default 150; 0 skips it)")
+    parser.add_argument("--rendered-steps", type=int, default=None,
+                        help="steps of the rendered loop (default: the scenario's whole run, 3000 for paper-sim; 0 skips it)")
 
 
 def run(args) -> int:
@@ -27,7 +28,7 @@ def run(args) -> int:
     from pipeline.servo import load_servo_scenario, run_servo
 
     for name in ("geometry_steps", "rendered_steps"):
-        if getattr(args, name) < 0 or getattr(args, name) == 1:
+        if getattr(args, name) is not None and (getattr(args, name) < 0 or getattr(args, name) == 1):
             raise ValueError(f"--{name.replace('_', '-')}: expected 0 or a count >= 2 (the rate is the steps' after the "
                              f"first), got {getattr(args, name)}")
     canny_ms = yardstick_ms()
@@ -39,7 +40,8 @@ def run(args) -> int:
             for label, steps, rendered in (("geometry-only", args.geometry_steps, False), ("rendered", args.rendered_steps, True)):
                 if steps == 0:
                     continue
-                sc = dataclasses.replace(scenario, duration_s=steps * scenario.dt_s)
+                # the whole run by default: its approach, contacts and convergence load the loop unlike its first seconds
+                sc = scenario if steps is None else dataclasses.replace(scenario, duration_s=steps * scenario.dt_s)
                 times: dict[str, float] = {}
                 summary = run_servo(sc, Path(tmp) / "bench.mcap", render=render if rendered else None, overwrite=True,
                                     progress=True, timings=times)
