@@ -38,6 +38,15 @@ def _write_rows(path, rows):
         csv.writer(f).writerows(rows)
 
 
+def _with_cells(path, cells):
+    """The recording at ``path`` read again after frames.csv's cells ``{(row, column name): text}`` were rewritten."""
+    rows = _rows(path)
+    for (k, column), text in cells.items():
+        rows[k][rows[0].index(column)] = text
+    _write_rows(path, rows)
+    return open_recording(path)
+
+
 def test_a_clean_recording_reads_back(rec):
     r = open_recording(rec)
     assert len(r.frames) == 5 and all(f.status == "ok" for f in r.frames) and r.warnings == ()
@@ -71,12 +80,7 @@ def test_the_tilt_columns_come_with_the_stage_columns_or_not_at_all(rec):
 
 def test_a_stage_value_out_of_any_stage_s_range_skips_its_row_and_names_it(rec):
     # 1e308 is a finite float, but the rate from the frame before overflowed and the run ended on a non-finite pose
-    rows = _rows(rec)
-    header = rows[0]
-    rows[2][header.index("stage_tilt_x_rad")] = "1e308"
-    rows[4][header.index("stage_x_um")] = "-2e9"
-    _write_rows(rec, rows)
-    r = open_recording(rec)
+    r = _with_cells(rec, {(2, "stage_tilt_x_rad"): "1e308", (4, "stage_x_um"): "-2e9"})
     assert [f.status for f in r.frames] == ["ok", "bad_row", "ok", "bad_row", "ok"]
     assert r.frames[1].detail.startswith("row 3: stage columns are out of range") and "1e308" in r.frames[1].detail
     assert r.frames[3].detail.startswith("row 5: stage columns are out of range")
@@ -84,12 +88,7 @@ def test_a_stage_value_out_of_any_stage_s_range_skips_its_row_and_names_it(rec):
 
 def test_a_stage_cell_that_is_nan_or_text_skips_its_row_and_names_it(rec):
     # a camera program writes "nan" when the stage did not answer; float() takes it, the stage position is none
-    rows = _rows(rec)
-    header = rows[0]
-    rows[2][header.index("stage_y_um")] = "nan"
-    rows[4][header.index("stage_z_um")] = "abc"
-    _write_rows(rec, rows)
-    r = open_recording(rec)
+    r = _with_cells(rec, {(2, "stage_y_um"): "nan", (4, "stage_z_um"): "abc"})
     assert [f.status for f in r.frames] == ["ok", "bad_row", "ok", "bad_row", "ok"]
     assert r.frames[1].detail == "row 3: stage columns are not finite numbers" and r.frames[3].detail.startswith("row 5: ")
     assert all(np.isfinite(f.stage_um).all() for f in r.frames if f.status == "ok")

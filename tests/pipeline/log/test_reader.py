@@ -140,18 +140,30 @@ def test_not_mcap_empty_and_nothing_salvageable(tmp_path, full_log):
         open_run(tmp_path / "absent.mcap")
 
 
+_TRUTH = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
+
+
+def _truth_channel(w: Writer) -> int:
+    """The ``/truth`` channel (its JSON Schema) registered on mcap's own writer."""
+    poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
+    return w.register_channel("/truth", "json", poses)
+
+
+def _truth_json(k: int) -> dict:
+    """Frame k's ``/truth`` (at t_ns 10 + k) as JSON."""
+    return _TRUTH.to_json() | {"t_ns": 10 + k, "frame": k}
+
+
 def _foreign_log(path, bad_json=False):
     """A log written with mcap's own writer: a topic of an unknown schema, and /truth messages."""
-    truth = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
         other = w.register_schema("acme.Thing", "jsonschema", b"{}")
-        poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
         c_other = w.register_channel("/acme/thing", "json", other)
-        c_truth = w.register_channel("/truth", "json", poses)
+        c_truth = _truth_channel(w)
         for k in range(3):
-            d = truth.to_json() | {"t_ns": 10 + k, "frame": k}
+            d = _truth_json(k)
             if bad_json and k == 1:
                 del d["objects"]["b"]["axis"]
             w.add_message(c_truth, 10 + k, json.dumps(d).encode(), 10 + k)
@@ -214,16 +226,14 @@ def test_a_damaged_first_chunk_of_a_complete_file_loses_only_its_messages(full_l
 
 def test_a_protobuf_schema_that_does_not_load_is_named_and_the_rest_kept(tmp_path):
     path = tmp_path / "schema.mcap"
-    truth = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
         damaged = w.register_schema("foxglove.SceneUpdate", "protobuf", b"\x0a\x03abc\x12")  # a descriptor set cut short
-        poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
-        c_scene, c_truth = w.register_channel("/scene", "protobuf", damaged), w.register_channel("/truth", "json", poses)
+        c_scene, c_truth = w.register_channel("/scene", "protobuf", damaged), _truth_channel(w)
         for k in range(2):
             w.add_message(c_scene, 10 + k, b"", 10 + k)
-            w.add_message(c_truth, 10 + k, json.dumps(truth.to_json() | {"t_ns": 10 + k, "frame": k}).encode(), 10 + k)
+            w.add_message(c_truth, 10 + k, json.dumps(_truth_json(k)).encode(), 10 + k)
         w.finish()
     run = open_run(path)
     assert [m.topic for m in run.messages()] == ["/truth", "/truth"]
@@ -249,15 +259,13 @@ def test_a_damaged_attachment_of_a_complete_file_costs_no_message(tmp_path):
     # a complete log whose first bytes after the header (the calibration attachment) were zeroed: the summary read gave
     # up and the record-by-record pass stopped at the zeros, so every intact message was lost (exit 2)
     path = tmp_path / "run.mcap"
-    truth = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
         w.add_attachment(0, 0, "calibration.json", "application/json", b"{}" * 100)
-        poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
-        channel = w.register_channel("/truth", "json", poses)
+        channel = _truth_channel(w)
         for k in range(3):
-            w.add_message(channel, 10 + k, json.dumps(truth.to_json() | {"t_ns": 10 + k, "frame": k}).encode(), 10 + k)
+            w.add_message(channel, 10 + k, json.dumps(_truth_json(k)).encode(), 10 + k)
         w.finish()
     with open(path, "rb") as f:
         index = make_reader(f).get_summary().attachment_indexes[0]
@@ -273,14 +281,12 @@ def test_a_chunk_whose_data_length_is_damaged_costs_that_chunk_alone(tmp_path):
     # a bit flip in a chunk's records length (2^58 bytes): mcap's indexed reader read that many bytes at once and the
     # MemoryError ended export with a traceback
     path = tmp_path / "run.mcap"
-    truth = PosesMessage(10, 0, {n: {"end_center_um": [0, 0, 0], "axis": [0, 0, 1], "diameter_um": 1.0, "status": "ok"} for n in "ab"})
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=64)  # a chunk per message
         w.start()
-        poses = w.register_schema("microservo.PosesMessage", "jsonschema", json.dumps(PosesMessage.json_schema()).encode())
-        channel = w.register_channel("/truth", "json", poses)
+        channel = _truth_channel(w)
         for k in range(5):
-            w.add_message(channel, 10 + k, json.dumps(truth.to_json() | {"t_ns": 10 + k, "frame": k}).encode(), 10 + k)
+            w.add_message(channel, 10 + k, json.dumps(_truth_json(k)).encode(), 10 + k)
         w.finish()
     with open(path, "rb") as f:
         chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
